@@ -1,0 +1,52 @@
+"""make_labeler: build a labeller by name, for the loop and the command line."""
+
+from __future__ import annotations
+
+import inspect
+from typing import Any
+
+from cospec.errors import ConfigError
+from cospec.labeling.folder import FolderLabeler
+from cospec.labeling.oracle import OracleLabeler
+from cospec.labeling.protocol import Labeler
+from cospec.labeling.terminal import TerminalLabeler
+
+__all__ = ["LABELERS", "make_labeler"]
+
+LABELERS = ("oracle", "terminal", "folder", "web")
+
+
+def _classes() -> dict[str, type]:
+    from cospec.labeling.web import WebLabeler
+
+    return {
+        "oracle": OracleLabeler,
+        "terminal": TerminalLabeler,
+        "folder": FolderLabeler,
+        "web": WebLabeler,
+    }
+
+
+def make_labeler(name: str, **options: Any) -> Labeler:
+    """A labeller by name: "oracle" (needs formula=), "terminal", "folder" or "web".
+
+    Options are the labeller's constructor arguments; None values are dropped, so a caller can
+    pass its command-line options straight through. ConfigError names a wrong name or option.
+    """
+    classes = _classes()
+    if name not in classes:
+        raise ConfigError(f"labeler must be one of {', '.join(LABELERS)}; got {name!r}")
+    cls = classes[name]
+    options = {k: v for k, v in options.items() if v is not None}
+    accepted = [p for p in inspect.signature(cls.__init__).parameters if p != "self"]
+    for key in options:
+        if key not in accepted:
+            raise ConfigError(
+                f"labeler {name!r} has no option {key!r}; it takes {', '.join(accepted) or 'none'}"
+            )
+    if name == "oracle" and "formula" not in options:
+        raise ConfigError("labeler 'oracle' needs the true formula (option 'formula')")
+    try:
+        return cls(**options)
+    except ValueError as exc:
+        raise ConfigError(f"labeler {name!r}: {exc}") from None

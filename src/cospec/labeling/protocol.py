@@ -1,0 +1,82 @@
+"""The labeller protocol: given rollout traces, return a safe/unsafe label for each."""
+
+from __future__ import annotations
+
+import getpass
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+import numpy as np
+
+from cospec.errors import CospecError
+from cospec.labeling.store import LabelBatch, check_labeller, label_dir_for
+
+if TYPE_CHECKING:
+    from cospec.traces import TraceSet
+
+__all__ = ["Labeler", "LabelContext", "LabelingAborted", "default_labeller", "open_batch"]
+
+
+class LabelingAborted(CospecError):
+    """The person stopped labelling; the labels given so far are kept on disk."""
+
+
+def default_labeller() -> str:
+    """The name recorded with each label: $COSPEC_LABELLER, else the login name, else "human"."""
+    name = os.environ.get("COSPEC_LABELLER", "").strip()
+    if not name:
+        try:
+            name = getpass.getuser()
+        except (KeyError, OSError):  # no passwd entry inside some containers
+            name = ""
+    return name or "human"
+
+
+@dataclass(frozen=True)
+class LabelContext:
+    """Where and what is being labelled: one iteration of one run."""
+
+    run_dir: Path
+    iteration: int
+    case_name: str
+    scene: dict
+    labeller: str = field(default_factory=default_labeller)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "run_dir", Path(self.run_dir))
+        if isinstance(self.iteration, bool) or int(self.iteration) != self.iteration:
+            raise ValueError(f"iteration must be an integer, got {self.iteration!r}")
+        if self.iteration < 0:
+            raise ValueError(f"iteration must be >= 0, got {self.iteration}")
+        if not isinstance(self.scene, dict) or self.scene.get("kind") not in ("xy", "time"):
+            raise ValueError("scene must be a dict with kind 'xy' or 'time'")
+        object.__setattr__(self, "labeller", check_labeller(self.labeller))
+
+    @property
+    def label_dir(self) -> Path:
+        """``run_dir/to_label/iter_NNN``: the batch folder of this iteration."""
+        return label_dir_for(self.run_dir, self.iteration)
+
+
+@runtime_checkable
+class Labeler(Protocol):
+    """Anything that labels traces; ``label`` may block until a person is done."""
+
+    name: str
+
+    def label(self, traces: TraceSet, context: LabelContext) -> np.ndarray:
+        """A bool array, one per trace, True = safe."""
+        ...
+
+
+def open_batch(traces: TraceSet, context: LabelContext) -> LabelBatch:
+    """The batch folder for ``traces`` in ``context`` (created, or reopened on resume)."""
+    return LabelBatch.create(
+        context.label_dir,
+        traces,
+        iteration=context.iteration,
+        case_name=context.case_name,
+        scene=context.scene,
+    )

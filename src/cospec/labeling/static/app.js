@@ -1,0 +1,295 @@
+// cospec labelling page: one trace at a time, labels saved on the server as they are given.
+"use strict";
+
+(function () {
+  const initial = JSON.parse(document.getElementById("initial").textContent);
+  let state = initial.state;
+  const it = state.iteration;
+  const $ = (id) => document.getElementById(id);
+  const LABEL_TEXT = { safe: "safe", unsafe: "unsafe", skip: "skipped" };
+
+  let cur = 0;
+  let view = "plot";
+  let chain = Promise.resolve(); // actions run one after another, in the order given
+  let pending = 0;
+
+  // -- labeller name, remembered by the browser ---------------------------------------------
+  const who = $("labeller");
+  const savedName = localStorage.getItem("cospec.labeller");
+  if (savedName) who.value = savedName;
+  who.addEventListener("change", () => {
+    who.value = who.value.trim() || initial.labeller;
+    localStorage.setItem("cospec.labeller", who.value);
+  });
+  who.addEventListener("keydown", (e) => {
+    if (e.key === "Enter" || e.key === "Escape") who.blur();
+  });
+
+  // -- server calls ---------------------------------------------------------------------------
+  async function call(path, body) {
+    const opts = body === undefined ? {} : {
+      method: "POST",
+      headers: { "Content-Type": "application/json" },
+      body: JSON.stringify(body),
+    };
+    let resp;
+    try {
+      resp = await fetch(`/api/iter/${it}/${path}`, opts);
+    } catch (err) {
+      throw new Error("cannot reach the server: this label was NOT saved");
+    }
+    let data = null;
+    try { data = await resp.json(); } catch (err) { /* not JSON */ }
+    if (!resp.ok) throw new Error((data && data.error) || `server answered ${resp.status}`);
+    return data;
+  }
+
+  function toast(message) {
+    const t = $("toast");
+    t.textContent = message;
+    t.hidden = false;
+    clearTimeout(toast.timer);
+    toast.timer = setTimeout(() => { t.hidden = true; }, 6000);
+  }
+
+  function enqueue(fn) {
+    pending += 1;
+    chain = chain.then(fn).catch((err) => toast(err.message)).finally(() => { pending -= 1; });
+  }
+
+  // -- navigation -----------------------------------------------------------------------------
+  function nextToLabel(from) {
+    const n = state.n;
+    for (const wanted of [null, "skip"]) {
+      for (let k = 1; k <= n; k++) {
+        const j = (from + k) % n;
+        if (state.labels[j] === wanted) return j;
+      }
+    }
+    return null;
+  }
+
+  function firstToLabel() {
+    const fromHash = parseInt((location.hash.match(/^#t(\d+)$/) || [])[1], 10);
+    if (fromHash >= 1 && fromHash <= state.n) return fromHash - 1;
+    const j = nextToLabel(state.n - 1);
+    return j === null ? 0 : j;
+  }
+
+  function show(i) {
+    cur = ((i % state.n) + state.n) % state.n;
+    history.replaceState(null, "", `#t${cur + 1}`);
+    $("trace-title").textContent = `Trace ${cur + 1} of ${state.n}`;
+    const plot = $("plot");
+    const src = `/api/iter/${it}/trace/${cur}/plot.png?f=${state.fingerprint}`;
+    if (plot.getAttribute("src") !== src) {
+      plot.classList.add("loading");
+      plot.src = src;
+    }
+    const hasAnim = state.has_anim[cur];
+    $("view-toggle").hidden = !hasAnim;
+    const anim = $("anim");
+    if (hasAnim) {
+      const asrc = `/api/iter/${it}/trace/${cur}/anim.gif?f=${state.fingerprint}`;
+      if (anim.getAttribute("src") !== asrc) anim.src = asrc;
+    }
+    setView(hasAnim ? view : "plot", false);
+    $("summary").textContent = "";
+    call(`trace/${cur}`).then((info) => {
+      if (info.index === cur) $("summary").textContent = info.summary;
+    }).catch(() => {});
+    renderLabel();
+    renderGrid();
+    prefetch();
+  }
+
+  function prefetch() {
+    const j = nextToLabel(cur);
+    if (j !== null && j !== cur) {
+      const img = new Image();
+      img.src = `/api/iter/${it}/trace/${j}/plot.png?f=${state.fingerprint}`;
+    }
+  }
+
+  function setView(v, remember = true) {
+    if (remember) view = v;
+    $("plot").hidden = v !== "plot";
+    $("anim").hidden = v !== "anim";
+    for (const b of document.querySelectorAll("#view-toggle button")) {
+      b.classList.toggle("on", b.dataset.view === v);
+    }
+  }
+
+  // -- rendering ------------------------------------------------------------------------------
+  function renderLabel() {
+    const lab = state.labels[cur];
+    const chip = $("current-label");
+    chip.className = `chip ${lab || "pending"}`;
+    chip.textContent = lab ? LABEL_TEXT[lab] : "not labelled";
+  }
+
+  function renderGrid() {
+    const grid = $("grid");
+    if (grid.children.length !== state.n) {
+      grid.textContent = "";
+      for (let i = 0; i < state.n; i++) {
+        const b = document.createElement("button");
+        b.textContent = String(i + 1);
+        b.setAttribute("role", "listitem");
+        b.addEventListener("click", () => show(i));
+        grid.appendChild(b);
+      }
+    }
+    state.labels.forEach((lab, i) => {
+      const b = grid.children[i];
+      b.className = `tile ${lab || "pending"}${i === cur ? " current" : ""}`;
+      b.title = `trace ${i + 1}: ${lab ? LABEL_TEXT[lab] : "not labelled"}`;
+    });
+  }
+
+  function renderAll() {
+    const { n, given, counts } = state;
+    $("progress").textContent = `${given} of ${n}`;
+    $("bar-fill").style.width = `${Math.round((100 * given) / Math.max(n, 1))}%`;
+    $("counts").innerHTML =
+      `<span class="dot safe"></span>${counts.safe} safe ` +
+      `<span class="dot unsafe"></span>${counts.unsafe} unsafe ` +
+      `<span class="dot skip"></span>${counts.skip} skipped ` +
+      `<span class="dot pending"></span>${counts.pending} to do`;
+
+    const list = $("given");
+    list.textContent = "";
+    for (const rec of state.current) {
+      const li = document.createElement("li");
+      const time = new Date(rec.time);
+      const hhmm = isNaN(time) ? "" : time.toLocaleTimeString([], { hour: "2-digit", minute: "2-digit", second: "2-digit" });
+      const chip = document.createElement("span");
+      chip.className = `chip small ${rec.label}`;
+      chip.textContent = LABEL_TEXT[rec.label];
+      const name = document.createElement("span");
+      name.className = "meta";
+      name.textContent = `${hhmm} · ${rec.labeller}`;
+      const btn = document.createElement("button");
+      btn.className = "link";
+      btn.textContent = `Trace ${rec.index + 1}`;
+      btn.addEventListener("click", () => show(rec.index));
+      li.append(btn, chip, name);
+      list.appendChild(li);
+    }
+    if (!state.current.length) {
+      const li = document.createElement("li");
+      li.className = "none";
+      li.textContent = "No labels yet.";
+      list.appendChild(li);
+    }
+
+    const iters = $("iters");
+    iters.textContent = "";
+    if (state.iterations.length > 1) {
+      for (const k of state.iterations) {
+        const a = document.createElement("a");
+        a.href = `/iter/${k}`;
+        a.textContent = k;
+        if (k === it) a.className = "on";
+        iters.appendChild(a);
+      }
+    }
+
+    const banner = $("banner");
+    const later = state.latest_iteration !== null && state.latest_iteration > it;
+    for (const id of ["btn-safe", "btn-unsafe", "btn-skip", "btn-undo"]) $(id).disabled = state.closed;
+    if (state.closed && later) {
+      banner.innerHTML = `These labels were handed to the run. <a href="/iter/${state.latest_iteration}">Iteration ${state.latest_iteration} is waiting for labels →</a>`;
+      banner.className = "banner info";
+      banner.hidden = false;
+    } else if (state.closed) {
+      banner.textContent = `All ${n} traces are labelled and were handed to the run. This page moves on when the next rollouts arrive.`;
+      banner.className = "banner done";
+      banner.hidden = false;
+    } else if (state.complete) {
+      banner.textContent = `All ${n} traces are labelled: handing them to the run… (Z undoes the last one)`;
+      banner.className = "banner done";
+      banner.hidden = false;
+    } else {
+      banner.hidden = true;
+    }
+    renderLabel();
+    renderGrid();
+  }
+
+  function update(newState) {
+    state = newState;
+    renderAll();
+  }
+
+  // -- actions --------------------------------------------------------------------------------
+  function giveLabel(label) {
+    enqueue(async () => {
+      const i = cur;
+      update(await call("label", { index: i, label, labeller: who.value }));
+      const j = nextToLabel(i);
+      show(j === null ? i : j);
+    });
+  }
+
+  function undo() {
+    enqueue(async () => {
+      const res = await call("undo", { labeller: who.value });
+      update(res);
+      if (res.undone === null) toast("Nothing to undo.");
+      else show(res.undone);
+    });
+  }
+
+  $("btn-safe").addEventListener("click", () => giveLabel("safe"));
+  $("btn-unsafe").addEventListener("click", () => giveLabel("unsafe"));
+  $("btn-skip").addEventListener("click", () => giveLabel("skip"));
+  $("btn-undo").addEventListener("click", undo);
+  $("prev").addEventListener("click", () => show(cur - 1));
+  $("next").addEventListener("click", () => show(cur + 1));
+  for (const b of document.querySelectorAll("#view-toggle button")) {
+    b.addEventListener("click", () => setView(b.dataset.view));
+  }
+  $("plot").addEventListener("load", () => $("plot").classList.remove("loading"));
+
+  document.addEventListener("keydown", (e) => {
+    if (e.target instanceof HTMLInputElement || e.ctrlKey || e.metaKey || e.altKey) return;
+    const key = e.key.toLowerCase();
+    const actions = {
+      s: () => giveLabel("safe"),
+      u: () => giveLabel("unsafe"),
+      k: () => giveLabel("skip"),
+      z: undo,
+      backspace: undo,
+      arrowleft: () => show(cur - 1),
+      arrowright: () => show(cur + 1),
+      a: () => { if (state.has_anim[cur]) setView(view === "anim" ? "plot" : "anim"); },
+    };
+    if (actions[key]) {
+      e.preventDefault();
+      if (state.closed && ["s", "u", "k", "z", "backspace"].includes(key)) return;
+      actions[key]();
+    }
+  });
+
+  // -- keep in step with other tabs and with the run ------------------------------------------
+  async function poll() {
+    if (pending === 0 && !document.hidden) {
+      try {
+        const st = await call("state");
+        if (pending === 0) update(st);
+        if (st.closed && st.latest_iteration !== null && st.latest_iteration > it) {
+          setTimeout(() => { location.href = `/iter/${st.latest_iteration}`; }, 2500);
+          return;
+        }
+      } catch (err) {
+        /* the server may be restarting; try again */
+      }
+    }
+    setTimeout(poll, 2000);
+  }
+
+  renderAll();
+  show(firstToLabel());
+  setTimeout(poll, 2000);
+})();
