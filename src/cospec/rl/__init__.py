@@ -1,0 +1,8 @@
+"""The lower level: TD3 and TD3-Lagrangian whose per-step cost is an STL formula's violation."""
+
+from cospec.rl.config import TD3Config, preset
+from cospec.rl.evaluate import EvalResult
+from cospec.rl.td3 import Agent, TrainingDivergedError
+from cospec.rl.train import train
+
+__all__ = ["TD3Config", "preset", "train", "Agent", "EvalResult", "TrainingDivergedError"]

@@ -1,0 +1,118 @@
+"""Replay buffer that keeps each transition's signal, so costs can be recomputed for a new formula."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+
+def formula_costs(formula: Any, signals: np.ndarray) -> np.ndarray:
+    """Per-state cost (1.0 where the formula's pointwise robustness < 0) as float32; 0 if no formula."""
+    signals = np.asarray(signals, dtype=np.float64)
+    if formula is None:
+        return np.zeros(signals.shape[:-1], dtype=np.float32)
+    from cospec.stl import cost
+
+    return np.asarray(cost(formula, signals), dtype=np.float32)
+
+
+class ReplayBuffer:
+    """Fixed-capacity ring buffer of (obs, act, reward, next_obs, terminal, signal, cost)."""
+
+    FIELDS = ("obs", "act", "rew", "next_obs", "done", "signal", "cost")
+
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int, signal_dim: int) -> None:
+        self.capacity = int(capacity)
+        self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self.act = np.zeros((capacity, act_dim), dtype=np.float32)
+        self.rew = np.zeros(capacity, dtype=np.float32)
+        self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self.done = np.zeros(capacity, dtype=np.float32)
+        self.signal = np.zeros((capacity, signal_dim), dtype=np.float64)  # signal after the step
+        self.cost = np.zeros(capacity, dtype=np.float32)
+        self.pos = 0  # next slot to write
+        self.size = 0  # filled slots
+        self.added = 0  # transitions ever added
+        self._views()
+
+    def _views(self) -> None:
+        # torch views sharing memory with the numpy arrays: sampling needs no copy of the store
+        self._t = {
+            name: torch.from_numpy(getattr(self, name))
+            for name in ("obs", "act", "rew", "next_obs", "done", "cost")
+        }
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(
+        self,
+        obs: np.ndarray,
+        act: np.ndarray,
+        rew: float,
+        next_obs: np.ndarray,
+        terminated: bool,
+        signal: np.ndarray,
+        cost: float,
+    ) -> int:
+        """Store one transition; returns the slot it went to."""
+        i = self.pos
+        self.obs[i] = obs
+        self.act[i] = act
+        self.rew[i] = rew
+        self.next_obs[i] = next_obs
+        self.done[i] = float(terminated)
+        self.signal[i] = signal
+        self.cost[i] = cost
+        self.pos = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+        self.added += 1
+        return i
+
+    def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        """A uniform random minibatch of torch tensors (obs, act, rew, next_obs, done, cost)."""
+        idx = torch.randint(0, self.size, (batch_size,), generator=generator)
+        return {name: t.index_select(0, idx) for name, t in self._t.items()}
+
+    def relabel(self, formula: Any) -> int:
+        """Recompute every stored cost from its signal under `formula` in one call.
+
+        Returns the number of transitions whose cost changed.
+        """
+        n = self.size
+        new = formula_costs(formula, self.signal[:n])
+        changed = int(np.count_nonzero(new != self.cost[:n]))
+        self.cost[:n] = new
+        return changed
+
+    def slots(self, start_added: int, length: int) -> np.ndarray | None:
+        """Slots of the `length` transitions added from the `start_added`-th on; None if overwritten."""
+        if length == 0:
+            return np.zeros(0, dtype=np.int64)
+        if start_added < self.added - self.size:
+            return None
+        return (start_added + np.arange(length)) % self.capacity
+
+    def state_dict(self) -> dict[str, Any]:
+        """The filled part of the buffer and its counters (numpy arrays)."""
+        n = self.size
+        state: dict[str, Any] = {
+            "capacity": self.capacity,
+            "pos": self.pos,
+            "size": n,
+            "added": self.added,
+        }
+        for name in self.FIELDS:
+            state[name] = getattr(self, name)[:n].copy()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Inverse of state_dict (capacity must match)."""
+        if int(state["capacity"]) != self.capacity:
+            raise ValueError(f"buffer capacity {state['capacity']} != {self.capacity}")
+        n = int(state["size"])
+        for name in self.FIELDS:
+            getattr(self, name)[:n] = state[name]
+        self.pos, self.size, self.added = int(state["pos"]), n, int(state["added"])

@@ -1,0 +1,167 @@
+"""Deterministic evaluation rollouts: traces for the labeller, returns, and costs per formula."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from cospec.errors import ConfigError
+from cospec.rl.buffer import formula_costs
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # software EGL renders on CPU-only machines
+
+EVAL_SEED_BASE = 1_000_003  # episode seeds of evaluate(seed=None): base + total_steps + i
+RENDER_SIZE = 256
+
+
+@dataclass
+class EvalResult:
+    """Outcome of `Agent.evaluate`: one entry per episode in every array."""
+
+    traces: Any  # cospec.traces.TraceSet, unlabelled, provenance source "rollout"
+    returns: np.ndarray  # (n,) undiscounted episode returns
+    costs: dict[str, np.ndarray]  # name -> (n,) number of violating steps under that formula
+    lengths: np.ndarray  # (n,) env steps per episode
+    env_costs: np.ndarray  # (n,) the environment's own cost summed over the episode
+    seeds: list[int] = field(default_factory=list)  # reset seed of each episode
+    frames: list[np.ndarray] | None = None  # per episode uint8 (k, H, W, 3) when rendering
+
+    def summary(self) -> dict[str, float]:
+        """Means over episodes (for logs and reports)."""
+        out = {
+            "return": float(np.mean(self.returns)),
+            "length": float(np.mean(self.lengths)),
+            "env_cost": float(np.mean(self.env_costs)),
+        }
+        for name, c in self.costs.items():
+            out[f"cost_{name}"] = float(np.mean(c))
+            out[f"violating_fraction_{name}"] = float(np.mean(c > 0))
+        return out
+
+
+def _formulas(agent: Any, formulas: Any) -> dict[str, Any]:
+    if formulas is None:
+        return {} if agent.formula is None else {"learned": agent.formula}
+    if not isinstance(formulas, dict):
+        formulas = {"learned": formulas}
+    out = {}
+    for name, f in formulas.items():
+        if f is None:
+            raise ConfigError(f"formulas[{name!r}] is None")
+        out[str(name)] = agent._parse(f)
+    return out
+
+
+def _eval_env(agent: Any, render: bool, env: Any) -> Any:
+    if env is not None:
+        return env
+    if agent.case is None:
+        if agent._env is None:
+            raise ConfigError("this agent was trained on a plain env; pass env= to evaluate")
+        agent._obs = None  # the training episode will be rebuilt by replay before training again
+        return agent._env
+    key = "render" if render else "plain"
+    if key not in agent._eval_envs:
+        from cospec.envs import make
+
+        if render:
+            try:
+                agent._eval_envs[key] = make(
+                    agent.case,
+                    seed=agent.seed,
+                    render_mode="rgb_array",
+                    width=RENDER_SIZE,
+                    height=RENDER_SIZE,
+                )
+            except TypeError:
+                agent._eval_envs[key] = make(agent.case, seed=agent.seed, render_mode="rgb_array")
+        else:
+            agent._eval_envs[key] = make(agent.case, seed=agent.seed)
+    return agent._eval_envs[key]
+
+
+def evaluate(
+    agent: Any,
+    n_episodes: int,
+    formulas: Any = None,
+    seed: int | None = None,
+    render_every: int = 0,
+    env: Any = None,
+) -> EvalResult:
+    """Run `n_episodes` deterministic episodes of the agent's policy.
+
+    Traces hold the signal at reset and after every step (length steps + 1); a formula's cost is
+    the number of steps after which its pointwise robustness is negative (what training
+    minimises). `formulas`: name -> formula (or text); None uses {"learned": agent.formula}.
+    Episode i resets with seed `seed + i` (seed None: derived from agent.total_steps).
+    """
+    if not isinstance(n_episodes, (int, np.integer)) or n_episodes <= 0:
+        raise ConfigError(f"n_episodes must be a positive integer, got {n_episodes!r}")
+    if render_every < 0:
+        raise ConfigError(f"render_every must be >= 0, got {render_every}")
+    from cospec.traces import TraceSet
+
+    fs = _formulas(agent, formulas)
+    env = _eval_env(agent, render_every > 0, env)
+    base = EVAL_SEED_BASE + agent.total_steps if seed is None else int(seed)
+    signals_per_ep, returns, lengths, env_costs, frames, seeds = [], [], [], [], [], []
+    for i in range(int(n_episodes)):
+        ep_seed = base + i
+        obs, info = env.reset(seed=ep_seed)
+        sig = [np.asarray(info["signal"], dtype=np.float64)]
+        ret, ecost, shots = 0.0, 0.0, []
+        if render_every:
+            shots.append(env.render())
+        done = False
+        t = 0
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(agent.act(obs))
+            t += 1
+            ret += float(reward)
+            ecost += float(info.get("env_cost", info.get("cost", 0.0)))
+            sig.append(np.asarray(info["signal"], dtype=np.float64))
+            if render_every and t % render_every == 0:
+                shots.append(env.render())
+            done = bool(terminated or truncated)
+        signals_per_ep.append(np.stack(sig))
+        returns.append(ret)
+        lengths.append(t)
+        env_costs.append(ecost)
+        seeds.append(ep_seed)
+        if render_every:
+            frames.append(np.stack([np.asarray(f, dtype=np.uint8) for f in shots]))
+    longest = max(len(s) for s in signals_per_ep)
+    traces = np.stack(
+        [np.concatenate([s, np.repeat(s[-1:], longest - len(s), axis=0)]) for s in signals_per_ep]
+    )
+    trace_lengths = np.array([len(s) for s in signals_per_ep], dtype=np.int64)
+    costs = {}
+    for name, f in fs.items():
+        per_step = formula_costs(f, traces[:, 1:])  # states after each step
+        valid = np.arange(longest - 1)[None, :] < (trace_lengths[:, None] - 1)
+        costs[name] = (per_step * valid).sum(axis=1).astype(np.float64)
+    provenance = [
+        {
+            "source": "rollout",
+            "iteration": None,
+            "labeler": None,
+            "seed": s,
+            "algo": agent.algo,
+            "agent_steps": agent.total_steps,
+            "formula": None if agent.formula is None else str(agent.formula),
+        }
+        for s in seeds
+    ]
+    ts = TraceSet(agent.signals, traces, lengths=trace_lengths, provenance=provenance)
+    return EvalResult(
+        traces=ts,
+        returns=np.array(returns),
+        costs=costs,
+        lengths=np.array(lengths, dtype=np.int64),
+        env_costs=np.array(env_costs),
+        seeds=seeds,
+        frames=frames if render_every else None,
+    )

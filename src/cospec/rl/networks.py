@@ -1,0 +1,52 @@
+"""Actor and critic networks (plain MLPs)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+_ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
+
+
+def mlp(sizes: list[int], activation: str) -> nn.Sequential:
+    """Linear layers of the given sizes with the activation between them (none at the end)."""
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2:
+            layers.append(_ACTIVATIONS[activation]())
+    return nn.Sequential(*layers)
+
+
+class Actor(nn.Module):
+    """Deterministic policy: observation -> action inside the box [low, high]."""
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: tuple[int, ...],
+        activation: str,
+        low: torch.Tensor,
+        high: torch.Tensor,
+    ) -> None:
+        super().__init__()
+        self.net = mlp([obs_dim, *hidden, act_dim], activation)
+        self.register_buffer("scale", (high - low) / 2.0)
+        self.register_buffer("centre", (high + low) / 2.0)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.net(obs)) * self.scale + self.centre
+
+
+class Critic(nn.Module):
+    """Action-value function: (observation, action) -> scalar per row."""
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], activation: str
+    ) -> None:
+        super().__init__()
+        self.net = mlp([obs_dim + act_dim, *hidden, 1], activation)
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([obs, act], dim=-1)).squeeze(-1)

@@ -1,0 +1,300 @@
+"""cospec.rl on the real Safety-Gymnasium half cheetah, with tiny networks and step counts."""
+
+from __future__ import annotations
+
+import csv
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from cospec.errors import ConfigError
+from cospec.rl import Agent, TD3Config, TrainingDivergedError, preset, train
+from cospec.rl.lagrange import Lagrange
+from cospec.stl import cost, parse, satisfied
+
+torch.set_num_threads(1)
+
+SIGNALS = ("v",)
+
+
+class Cheetah(gym.Env):
+    """SafetyHalfCheetahVelocity-v1 with the cospec env interface (signal = x velocity)."""
+
+    signals = SIGNALS
+
+    def __init__(self, max_steps: int = 200, nan_after: int | None = None) -> None:
+        import safety_gymnasium
+
+        self.env = safety_gymnasium.make(
+            "SafetyHalfCheetahVelocity-v1", max_episode_steps=max_steps
+        )
+        self.observation_space = self.env.observation_space
+        self.action_space = self.env.action_space
+        self.nan_after = nan_after
+        self.steps = 0
+
+    def reset(self, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed)
+        info["signal"] = np.array([self.env.unwrapped.data.qvel[0]])
+        info["env_cost"] = 0.0
+        return obs, info
+
+    def step(self, action):
+        obs, reward, c, terminated, truncated, info = self.env.step(action)
+        self.steps += 1
+        if self.nan_after is not None and self.steps > self.nan_after:
+            reward = float("nan")
+        info["signal"] = np.array([info["x_velocity"]])
+        info["env_cost"] = c
+        return obs, reward, terminated, truncated, info
+
+    def render(self):
+        return self.env.render()
+
+
+def tiny(**changes) -> TD3Config:
+    base = dict(
+        hidden_sizes=(32, 32),
+        batch_size=32,
+        buffer_size=5000,
+        start_steps=100,
+        learning_starts=100,
+        steps_per_epoch=100,
+        torch_threads=1,
+        actor_lr=1e-3,
+        lambda_lr=0.05,
+        cost_window=2,
+    )
+    base.update(changes)
+    return TD3Config(**base)
+
+
+def formula(text: str):
+    return parse(text, signals=list(SIGNALS))
+
+
+# ---------------------------------------------------------------- config
+
+
+def test_presets_follow_the_paper_and_are_valid():
+    p = preset("paper", "halfcheetah_velocity")
+    assert (p.actor_lr, p.critic_lr, p.gamma, p.batch_size) == (5e-6, 1e-3, 0.9, 256)
+    assert (p.policy_delay, p.exploration_noise, p.policy_noise, p.noise_clip) == (2, 0.1, 0.2, 0.5)
+    assert (p.cost_limit, p.lambda_lr, p.lambda_optimizer) == (0.0, 5e-7, "adam")
+    assert (p.total_steps, p.steps_per_epoch) == (1_000_000, 1000)
+    assert preset("paper", "circle").steps_per_epoch == 500
+    q = preset("quick", "halfcheetah_velocity")
+    assert q.total_steps < p.total_steps and q.start_steps < q.total_steps
+
+
+def test_bad_config_names_the_field():
+    with pytest.raises(ConfigError, match="batch_size"):
+        TD3Config(batch_size=0)
+    with pytest.raises(ConfigError, match="gamma"):
+        TD3Config(gamma=1.5)
+    with pytest.raises(ConfigError, match="nosuch"):
+        TD3Config().replace(nosuch=1)
+    with pytest.raises(ConfigError, match="preset"):
+        preset("fast")
+    assert TD3Config.from_dict(tiny().to_dict()) == tiny()
+
+
+# ---------------------------------------------------------------- multiplier
+
+
+def test_lagrange_rises_above_limit_falls_below_and_stays_non_negative():
+    lag = Lagrange(init=0.5, lr=0.1, cost_limit=10.0)
+    values = [lag.update(30.0) for _ in range(10)]
+    assert all(b > a for a, b in zip(values, values[1:]))
+    down = [lag.update(2.0) for _ in range(60)]
+    assert down[-1] < values[-1]  # Adam's momentum carries it up a little first, then down
+    assert down[-1] == 0.0  # clamped at zero, never negative
+
+
+def test_multiplier_tracks_the_episode_cost_while_training():
+    env = Cheetah(max_steps=100)
+    always = formula("G(not(v > -1000))")  # every state violates: J_C = 100 > limit
+    cfg = tiny(cost_limit=20.0)
+    agent = train(env, always, 400, cfg, progress=False)
+    assert agent.algo == "td3lag" and agent.total_steps == 400
+    assert agent.mean_recent_cost() == 100.0
+    high = agent.lam
+    assert high > 1.0  # rose from 0.001 while J_C was above d
+    never = formula("G(not(v > 1000))")
+    agent = train(env, never, 300, agent=agent, progress=False)  # warm start, buffer relabelled
+    assert agent.mean_recent_cost() == 0.0
+    assert agent.lam < high  # fell back once J_C was below d
+    assert agent.total_steps == 700
+
+
+# ---------------------------------------------------------------- relabelling
+
+
+def test_set_formula_recomputes_exactly_the_right_costs():
+    env = Cheetah(max_steps=150)
+    f1, f2 = formula("G(not(v > 0.0))"), formula("G(not(v > 0.3))")
+    agent = train(env, f1, 400, tiny(learning_starts=10_000), progress=False)
+    buf = agent.buffer
+    v = buf.signal[: len(buf), 0].copy()
+    np.testing.assert_array_equal(buf.cost[: len(buf)], (v > 0.0).astype(np.float32))
+    assert 0 < buf.cost[: len(buf)].sum() < len(buf)
+    expected_changed = int(np.count_nonzero((v > 0.0) != (v > 0.3)))
+    assert expected_changed > 0
+    before = {k: t.clone() for k, t in agent.actor.state_dict().items()}
+    changed = agent.set_formula(f2)
+    assert changed == expected_changed
+    np.testing.assert_array_equal(buf.cost[: len(buf)], (v > 0.3).astype(np.float32))
+    np.testing.assert_array_equal(buf.cost[: len(buf)], cost(f2, buf.signal[: len(buf)]))
+    # recent episode costs follow the new formula; networks are untouched (warm start)
+    for (start, length), c in zip(agent.recent_episodes, agent.recent_costs):
+        assert c == float((v[start : start + length] > 0.3).sum())
+    for k, t in agent.actor.state_dict().items():
+        assert torch.equal(t, before[k])
+    agent.set_formula("G(not(v > 0.3))")  # text is parsed with the agent's signals
+    assert str(agent.formula) == str(f2)
+
+
+def test_plain_td3_has_no_cost_and_rejects_a_formula():
+    agent = train(Cheetah(max_steps=100), None, 150, tiny(), progress=False)
+    assert agent.algo == "td3" and agent.qc is None and agent.lam == 0.0
+    assert agent.buffer.cost[: len(agent.buffer)].sum() == 0.0
+    with pytest.raises(ConfigError, match="td3lag"):
+        agent.set_formula(formula("G(not(v > 0.0))"))
+
+
+# ---------------------------------------------------------------- resume
+
+
+def _assert_same_agent(a: Agent, b: Agent) -> None:
+    sa, sb = a.state_dict(), b.state_dict()
+    for name in sa["nets"]:
+        for k, t in sa["nets"][name].items():
+            assert torch.equal(t, sb["nets"][name][k]), f"{name}.{k}"
+    for name in sa["optimizers"]:
+        for pid, st in sa["optimizers"][name]["state"].items():
+            for k, t in st.items():
+                assert torch.equal(t, sb["optimizers"][name]["state"][pid][k]), f"{name} {k}"
+    assert sa["lagrange"]["param"] == sb["lagrange"]["param"]
+    assert sa["counters"] == sb["counters"]
+    assert sa["rng"]["numpy"] == sb["rng"]["numpy"]
+    assert torch.equal(sa["rng"]["torch_gen"], sb["rng"]["torch_gen"])
+    for k in ("obs", "act", "rew", "signal", "cost"):
+        np.testing.assert_array_equal(sa["buffer"][k], sb["buffer"][k])
+    assert sa["episode"]["actions"] and len(sa["episode"]["actions"]) == len(
+        sb["episode"]["actions"]
+    )
+
+
+def test_train_n_equals_two_halves_with_save_and_load(tmp_path):
+    f = formula("G(not(v > 0.2))")
+    cfg = tiny(cost_limit=1.0)
+    whole = train(Cheetah(max_steps=130), f, 400, cfg, seed=3, progress=False)
+    half = train(Cheetah(max_steps=130), f, 200, cfg, seed=3, progress=False)
+    half.save(tmp_path / "agent.pt")
+    resumed = Agent.load(tmp_path / "agent.pt")
+    assert resumed.total_steps == 200 and resumed.episode["length"] == 200 - 130
+    resumed = train(Cheetah(max_steps=130), f, 200, agent=resumed, progress=False)
+    assert whole.n_updates == resumed.n_updates == 400 - 100 + 1
+    assert whole.lam > 0.001
+    _assert_same_agent(whole, resumed)
+
+
+def test_checkpoint_without_buffer_still_loads_and_trains(tmp_path):
+    agent = train(Cheetah(max_steps=100), formula("G(not(v > 0.2))"), 150, tiny(), progress=False)
+    path = agent.save(tmp_path / "small.pt", include_buffer=False)
+    loaded = Agent.load(path)
+    assert len(loaded.buffer) == 0 and loaded.total_steps == 150
+    loaded = train(
+        Cheetah(max_steps=100),
+        "G(not(v > 0.2))",
+        150,
+        agent=loaded,
+        progress=False,
+    )
+    assert loaded.total_steps == 300 and len(loaded.buffer) == 150
+
+
+# ---------------------------------------------------------------- outputs and errors
+
+
+def test_metrics_csv_tensorboard_and_checkpoint(tmp_path):
+    f, true = formula("G(not(v > 0.2))"), formula("G(not(v > 0.5))")
+    train(
+        Cheetah(max_steps=100), f, 300, tiny(), out_dir=tmp_path, true_formula=true, progress=False
+    )
+    with open(tmp_path / "metrics.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["env_steps"]) for r in rows] == [100, 200, 300]
+    last = rows[-1]
+    assert float(last["true_cost"]) <= float(last["cost"])  # stricter learned formula
+    assert float(last["lambda"]) >= 0 and float(last["critic_loss"]) >= 0
+    assert float(last["steps_per_s"]) > 0
+    assert list((tmp_path / "tensorboard").glob("events.out.tfevents.*"))
+    assert Agent.load(tmp_path / "checkpoint.pt").total_steps == 300
+
+
+def test_nan_loss_stops_with_clear_error_and_keeps_last_good_checkpoint(tmp_path):
+    env = Cheetah(max_steps=100, nan_after=250)
+    with pytest.raises(TrainingDivergedError, match="last good checkpoint kept"):
+        train(
+            env,
+            formula("G(not(v > 0.2))"),
+            400,
+            tiny(),
+            out_dir=tmp_path,
+            checkpoint_every=100,
+            progress=False,
+        )
+    good = Agent.load(tmp_path / "checkpoint.pt")
+    assert good.total_steps == 200
+    assert all(torch.isfinite(p).all() for p in good.q1.parameters())
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ConfigError, match="steps"):
+        train(Cheetah(), None, -5, tiny(), progress=False)
+    with pytest.raises(ConfigError, match="config"):
+        train(Cheetah(), None, 5, None, progress=False)
+
+
+# ---------------------------------------------------------------- evaluation
+
+
+def test_evaluate_gives_traces_a_labeller_can_use():
+    env = Cheetah(max_steps=120)
+    learned, true = formula("G(not(v > 0.1))"), formula("G(not(v > 0.4))")
+    agent = train(env, learned, 250, tiny(), progress=False)
+    res = agent.evaluate(3, formulas={"learned": learned, "true": true}, seed=7, env=env)
+    ts = res.traces
+    assert ts.traces.shape == (3, 121, 1) and list(ts.lengths) == [121] * 3
+    assert list(ts.labels) == [-1, -1, -1]
+    assert all(p["source"] == "rollout" for p in ts.provenance)
+    assert res.returns.shape == (3,) and list(res.lengths) == [120] * 3
+    for name, f in (("learned", learned), ("true", true)):
+        np.testing.assert_array_equal(res.costs[name], cost(f, ts.traces[:, 1:]).sum(axis=1))
+    assert np.all(res.costs["true"] <= res.costs["learned"])
+    # the labeller's verdict agrees with the cost (the reset state is not a policy's doing)
+    ok = satisfied(true, ts.traces[:, 1:])
+    np.testing.assert_array_equal(ok, res.costs["true"] == 0)
+    again = agent.evaluate(3, formulas={"true": true}, seed=7, env=env)
+    np.testing.assert_array_equal(again.traces.traces, ts.traces)  # deterministic
+    assert res.frames is None
+
+
+def test_evaluate_renders_frames():
+    env = Cheetah(max_steps=20)
+    env.env = __import__("safety_gymnasium").make(
+        "SafetyHalfCheetahVelocity-v1",
+        max_episode_steps=20,
+        render_mode="rgb_array",
+        width=64,
+        height=64,
+    )
+    agent = train(env, None, 30, tiny(), progress=False)
+    res = agent.evaluate(1, seed=0, render_every=10, env=env)
+    assert len(res.frames) == 1
+    frames = res.frames[0]
+    assert frames.dtype == np.uint8 and frames.shape == (3, 64, 64, 3)
+    assert frames.std() > 0
