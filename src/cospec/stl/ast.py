@@ -196,8 +196,8 @@ def substitute(node, values: dict[str, float]):
 
 # ---------------------------------------------------------------------------- printing
 
-# Binding strength, loosest first. Parentheses are printed wherever a child binds more loosely
-# than its parent requires, so that printing and parsing round-trip.
+# Binding strength, loosest first. A binary connective inside another is always parenthesised,
+# which reads unambiguously and pastes into tools whose precedence differs (rtamt).
 _PREC = {Implies: 1, Or: 2, And: 3, Until: 4}
 _UNARY_PREC = 5  # not, G, F
 _ATOM_PREC = 6
@@ -242,7 +242,9 @@ def expr_text(e, digits: int | None = None, prec: int = 0) -> str:
             return f"pow({expr_text(e.base, digits)}, {expr_text(e.exponent, digits)})"
         exponent = e.exponent
         if isinstance(exponent, Num) and float(exponent.value).is_integer():
-            exp_text = str(int(exponent.value)) if exponent.value >= 0 else f"({int(exponent.value)})"
+            exp_text = (
+                str(int(exponent.value)) if exponent.value >= 0 else f"({int(exponent.value)})"
+            )
         else:
             exp_text = expr_text(exponent, digits, 4)
         text = f"{expr_text(e.base, digits, 5)}**{exp_text}"
@@ -269,15 +271,15 @@ def to_text(node, digits: int | None = None, prec: int = 0) -> str:
     if isinstance(node, (And, Or)):
         p = _PREC[type(node)]
         word = " and " if isinstance(node, And) else " or "
-        text = word.join(to_text(a, digits, p + 1) for a in node.args)
+        text = word.join(to_text(a, digits, _UNARY_PREC) for a in node.args)
         return f"({text})" if prec > p else text
     if isinstance(node, Implies):
         p = _PREC[Implies]
-        text = f"{to_text(node.left, digits, p + 1)} -> {to_text(node.right, digits, p)}"
+        text = f"{to_text(node.left, digits, _UNARY_PREC)} -> {to_text(node.right, digits, _UNARY_PREC)}"
         return f"({text})" if prec > p else text
     if isinstance(node, Until):
         p = _PREC[Until]
         op = f"U{_fmt_interval(node.interval)}"
-        text = f"{to_text(node.left, digits, p + 1)} {op} {to_text(node.right, digits, p + 1)}"
+        text = f"{to_text(node.left, digits, _UNARY_PREC)} {op} {to_text(node.right, digits, _UNARY_PREC)}"
         return f"({text})" if prec > p else text
     raise TypeError(f"not a formula node: {node!r}")

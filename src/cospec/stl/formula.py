@@ -57,9 +57,7 @@ class Formula:
 
     def __eq__(self, other: object) -> bool:
         return (
-            isinstance(other, Formula)
-            and self.tree == other.tree
-            and self.signals == other.signals
+            isinstance(other, Formula) and self.tree == other.tree and self.signals == other.signals
         )
 
     def __hash__(self) -> int:

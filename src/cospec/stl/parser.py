@@ -193,7 +193,9 @@ class _Parser:
             self.pos += 1
             interval = self.interval()
             arg = self.unary()
-            return ast.Always(arg, interval) if tok.kind == "ALWAYS" else ast.Eventually(arg, interval)
+            return (
+                ast.Always(arg, interval) if tok.kind == "ALWAYS" else ast.Eventually(arg, interval)
+            )
         if self.accept("TRUE"):
             return ast.Const(True)
         if self.accept("FALSE"):
@@ -248,7 +250,9 @@ class _Parser:
         hi = self.step_count()
         self.expect("]", "']'")
         if hi < lo:
-            raise self.error(f"empty interval [{lo}:{hi}]: the lower bound exceeds the upper", hi_tok)
+            raise self.error(
+                f"empty interval [{lo}:{hi}]: the lower bound exceeds the upper", hi_tok
+            )
         return (lo, hi)
 
     def step_count(self) -> int:

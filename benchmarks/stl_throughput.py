@@ -1,0 +1,126 @@
+"""STL robustness throughput: cospec vs rtamt, side by side in one run.
+
+For the paper's circle formula (2 parameters) and goal formula (8 circles of radius 0.4, 16
+parameters) over 1000 traces x 500 steps, prints traces/s of rtamt (formula parsed once, one
+trace at a time, as the paper's scripts do) and of cospec for one parameter vector, checks the
+values are identical, and compares a batch of 100 parameter vectors with 100 single calls.
+
+    .venv/bin/python benchmarks/stl_throughput.py [--traces 1000] [--steps 500] [--rtamt-traces 40]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cospec.stl import parse, robustness
+
+PAPER = Path(__file__).resolve().parents[2] / "shared" / "data" / "paper_initial_traces"
+CIRCLE = ("G(not((x < a) or (x > b)))", {"a": -1.2, "b": 1.0})
+CENTRES = [(-0.75, 1.0), (1.0, 0.2), (-1.4, 0.7), (-0.5, -0.3), (0.25, 0.9), (0.0, -1.5),
+           (-1.9, 1.0), (1.0, -1.0)]  # fmt: skip
+GOAL = (
+    "G(not("
+    + " or ".join(f"(sqrt((x - cx{i})**2 + (y - cy{i})**2) < 0.4)" for i in range(1, 9))
+    + "))",
+    {k: v for i, c in enumerate(CENTRES, 1) for k, v in ((f"cx{i}", c[0]), (f"cy{i}", c[1]))},
+)
+
+
+def traces_for(name: str, n: int, T: int, rng: np.random.Generator) -> np.ndarray:
+    """The paper's traces of that case, tiled to n and cut to T steps (random walks if absent)."""
+    path = PAPER / f"{name}.npz"
+    if path.exists():
+        with np.load(path) as d:
+            pool = np.concatenate([d["safe"], d["unsafe"]])[:, :T]
+        if pool.shape[1] == T:
+            return pool[rng.integers(0, len(pool), size=n)]
+    steps = rng.normal(scale=0.02, size=(n, T, 2))
+    return np.cumsum(steps, axis=1)
+
+
+def rtamt_values(text: str, values: dict, traces: np.ndarray) -> tuple[np.ndarray, float]:
+    import rtamt
+
+    bound = text
+    for name in sorted(values, key=len, reverse=True):
+        bound = bound.replace(name, repr(values[name]))
+    bound = bound.replace("G(", "always(")
+    bound = _pow_for_rtamt(bound)
+    spec = rtamt.StlDiscreteTimeSpecification()
+    spec.declare_var("x", "float")
+    spec.declare_var("y", "float")
+    spec.spec = bound
+    spec.parse()
+    t0 = time.perf_counter()
+    out = []
+    for tr in traces:
+        data = {"time": list(range(tr.shape[0])), "x": tr[:, 0].tolist(), "y": tr[:, 1].tolist()}
+        out.append(spec.evaluate(data)[0][1])
+    return np.array(out), time.perf_counter() - t0
+
+
+def _pow_for_rtamt(text: str) -> str:
+    """rtamt has pow(e, k) but no '**': rewrite '(e)**2' as 'pow((e), 2)'."""
+    while "**2" in text:
+        i = text.index("**2")
+        depth, j = 0, i - 1
+        while True:
+            depth += text[j] == ")"
+            depth -= text[j] == "("
+            if depth == 0:
+                break
+            j -= 1
+        text = text[:j] + "pow(" + text[j:i] + ", 2)" + text[i + 3 :]
+    return text
+
+
+def best_time(fn, repeat: int = 5) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--traces", type=int, default=1000)
+    ap.add_argument("--steps", type=int, default=500)
+    ap.add_argument("--rtamt-traces", type=int, default=40, help="traces timed with rtamt")
+    ap.add_argument("--vectors", type=int, default=100)
+    args = ap.parse_args()
+    rng = np.random.default_rng(0)
+    for case, (text, truth) in (("circle", CIRCLE), ("goal", GOAL)):
+        X = traces_for(case, args.traces, args.steps, rng)
+        f = parse(text, ["x", "y"])
+        vec = np.array([truth[p] for p in f.parameters])
+        ours = robustness(f, X, params=vec)
+        ref, t_rtamt = rtamt_values(text, truth, X[: args.rtamt_traces])
+        identical = np.array_equal(ours[: args.rtamt_traces], ref)
+        max_diff = float(np.max(np.abs(ours[: args.rtamt_traces] - ref)))
+        rtamt_tps = args.rtamt_traces / t_rtamt
+        t_single = best_time(lambda f=f, X=X, vec=vec: robustness(f, X, params=vec))
+        ours_tps = args.traces / t_single
+        P = vec + rng.uniform(-0.3, 0.3, size=(args.vectors, len(vec)))
+        t_batch = best_time(lambda f=f, X=X, P=P: robustness(f, X, params=P), repeat=3)
+        t_loop = best_time(lambda f=f, X=X, P=P: [robustness(f, X, params=p) for p in P], repeat=1)
+        print(
+            f"== {case}: {len(f.parameters)} parameters, {args.traces} traces x {args.steps} steps"
+        )
+        print(f"  rtamt         {rtamt_tps:12.0f} traces/s  ({args.rtamt_traces} traces timed)")
+        print(f"  cospec        {ours_tps:12.0f} traces/s  (one parameter vector)")
+        print(f"  ratio         {ours_tps / rtamt_tps:12.0f} x rtamt")
+        print(f"  identical to rtamt: {identical} (max |diff| {max_diff:.3g})")
+        print(
+            f"  {args.vectors} vectors: batch {t_batch * 1e3:.1f} ms, {args.vectors} single calls "
+            f"{t_loop * 1e3:.1f} ms -> {t_loop / t_batch:.1f}x faster per vector batched"
+        )
+
+
+if __name__ == "__main__":
+    main()
