@@ -1,0 +1,12 @@
+"""The upper level: fit pSTL parameters to safe/unsafe labelled traces.
+
+``import cospec.mining`` needs numpy and scipy only; BoTorch (and torch) are imported when a
+Bayesian-optimisation fit runs.
+"""
+
+from cospec.mining.fit import fit
+from cospec.mining.metrics import parameter_error
+from cospec.mining.objective import balanced_mcr
+from cospec.mining.result import FitResult
+
+__all__ = ["balanced_mcr", "fit", "FitResult", "parameter_error"]

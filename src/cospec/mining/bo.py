@@ -1,0 +1,166 @@
+"""Bayesian optimisation of a cheap, batched, box-bounded objective (BoTorch GP + EI).
+
+The paper's upper level: an initial space-filling design (scrambled Sobol or uniform random),
+then one candidate at a time chosen by maximising log expected improvement under a
+``SingleTaskGP`` fitted to everything seen so far. The objective is minimised.
+
+Speed: refitting the GP's hyper-parameters from scratch at every step dominates the run time
+(MEASUREMENTS.md). Here each step conditions a fresh GP on all data but reuses the previous
+step's hyper-parameters, and re-optimises them (warm-started) only every ``refit_every`` steps.
+BoTorch and torch are imported only when :func:`bo_minimize` runs.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["BOSettings", "BORun", "bo_minimize", "initial_design"]
+
+
+@dataclass
+class BOSettings:
+    """Knobs of the BO loop; the defaults are the ones measured in docs/mining.md."""
+
+    design: str = "sobol"  # initial design: "sobol" (scrambled) or "random" (uniform)
+    refit_every: int = 5  # re-optimise GP hyper-parameters every this many acquisitions
+    num_restarts: int = 4  # optimize_acqf restarts
+    raw_samples: int = 256  # optimize_acqf raw samples for picking the restarts
+    torch_threads: int = 1  # torch intra-op threads while the loop runs (<= 2 on this machine)
+
+
+@dataclass
+class BORun:
+    """What a BO run saw: every point (in order), its value, and where the time went."""
+
+    X: np.ndarray  # (n_eval, k) in the original units
+    y: np.ndarray  # (n_eval,)
+    phase: list[str] = field(default_factory=list)  # "init" or "bo" per evaluation
+    objective_s: float = 0.0  # time inside the objective
+    model_s: float = 0.0  # time fitting GPs and optimising the acquisition
+    gp_fits: int = 0  # hyper-parameter optimisations run
+
+
+def initial_design(n: int, k: int, seed: int, design: str = "sobol") -> np.ndarray:
+    """``n`` points in the unit cube [0, 1]^k: scrambled Sobol or uniform random."""
+    if design == "sobol":
+        from scipy.stats import qmc
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # Sobol balance warning for n not a power of 2
+            return qmc.Sobol(d=k, scramble=True, seed=seed).random(n)
+    if design == "random":
+        return np.random.default_rng(seed).random((n, k))
+    raise ValueError(f"design must be 'sobol' or 'random', got {design!r}")
+
+
+def bo_minimize(
+    objective: Callable[[np.ndarray], np.ndarray],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    budget: int,
+    n_init: int,
+    seed: int = 0,
+    settings: BOSettings | None = None,
+    progress: bool = False,
+) -> BORun:
+    """Minimise ``objective`` ((m, k) -> (m,)) over the box [lo, hi] with ``budget`` evaluations."""
+    s = settings or BOSettings()
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64)
+    k = lo.size
+    n_init = min(n_init, budget)
+    span = hi - lo
+    run = BORun(X=np.zeros((0, k)), y=np.zeros(0))
+
+    def evaluate(U: np.ndarray, phase: str) -> None:
+        X = lo + U * span
+        t0 = time.perf_counter()
+        y = np.asarray(objective(X), dtype=np.float64).reshape(-1)
+        run.objective_s += time.perf_counter() - t0
+        run.X = np.vstack([run.X, X])
+        run.y = np.concatenate([run.y, y])
+        run.phase.extend([phase] * len(y))
+
+    evaluate(initial_design(n_init, k, seed, s.design), "init")
+    n_steps = budget - n_init
+    if n_steps <= 0:
+        return run
+
+    import torch
+
+    old_threads = torch.get_num_threads()
+    torch.set_num_threads(max(1, int(s.torch_threads)))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_steps, desc="BO", unit="eval", leave=False)
+    try:
+        state = None
+        for step in range(n_steps):
+            t0 = time.perf_counter()
+            U, state, fitted = _next_point(run, lo, span, seed, step, s, state)
+            run.gp_fits += int(fitted)
+            run.model_s += time.perf_counter() - t0
+            evaluate(U[None, :], "bo")
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(best=f"{run.y.min():.4f}")
+    finally:
+        torch.set_num_threads(old_threads)
+        if bar is not None:
+            bar.close()
+    return run
+
+
+def _next_point(run: BORun, lo, span, seed: int, step: int, s: BOSettings, state):
+    """One acquisition: (unit-cube point, GP hyper-parameter state, whether they were refit)."""
+    import torch
+    from botorch.acquisition import LogExpectedImprovement
+    from botorch.fit import fit_gpytorch_mll
+    from botorch.models import SingleTaskGP
+    from botorch.optim import optimize_acqf
+    from gpytorch.mlls import ExactMarginalLogLikelihood
+
+    k = span.size
+    gen = np.random.default_rng([seed, step, 7])
+    y = run.y
+    if np.ptp(y) == 0.0:  # a flat landscape: the GP has nothing to say; explore at random
+        return gen.random(k), state, False
+
+    U = (run.X - lo) / span
+    train_x = torch.as_tensor(U, dtype=torch.float64)
+    yz = (y.mean() - y) / y.std()  # maximise the negated, standardised objective
+    train_y = torch.as_tensor(yz[:, None], dtype=torch.float64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # botorch's data-scaling hints: we scale ourselves
+        model = SingleTaskGP(train_x, train_y, outcome_transform=None)
+    refit = state is None or step % max(1, s.refit_every) == 0
+    if state is not None:
+        model.load_state_dict(state)
+    if refit:
+        mll = ExactMarginalLogLikelihood(model.likelihood, model)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                fit_gpytorch_mll(mll)
+            except Exception:  # a failed fit keeps the previous hyper-parameters
+                if state is not None:
+                    model.load_state_dict(state)
+    model.eval()
+    acq = LogExpectedImprovement(model, best_f=float(yz.max()))
+    unit = torch.stack([torch.zeros(k, dtype=torch.float64), torch.ones(k, dtype=torch.float64)])
+    torch.manual_seed(int(gen.integers(2**31)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cand, _ = optimize_acqf(
+            acq, bounds=unit, q=1, num_restarts=s.num_restarts, raw_samples=s.raw_samples
+        )
+    point = cand.detach().numpy().reshape(-1).clip(0.0, 1.0)
+    new_state = {name: t.detach().clone() for name, t in model.state_dict().items()}
+    return point, new_state, refit

@@ -1,0 +1,109 @@
+"""The outcome of one parameter fit, readable as JSON."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["FitResult"]
+
+
+@dataclass
+class FitResult:
+    """Best parameters, their rate, the evaluation history and timings of one fit."""
+
+    params: dict[str, float]  # the chosen parameter values
+    mcr: float  # balanced misclassification rate of ``params`` on the fitting traces
+    template: str  # the pSTL template as text
+    signals: tuple[str, ...]  # signal names the template speaks about
+    history: list[dict[str, Any]]  # per evaluation, in order: {"params", "mcr", "phase"}
+    best_so_far: list[float]  # running minimum of the rate (the paper's BO learning curve)
+    wall_time_s: float  # whole fit
+    margin: float = 0.0  # smallest |robustness| over correctly classified traces at ``params``
+    method: str = "bo"
+    tiebreak: str = "margin"
+    seed: int = 0
+    budget: int = 0
+    n_init: int = 0
+    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    n_safe: int = 0  # labelled traces used
+    n_unsafe: int = 0
+    n_tied: int = 1  # evaluations that reached the best rate
+    timing: dict[str, float] = field(default_factory=dict)  # objective_s, model_s, gp_fits...
+
+    @property
+    def formula(self) -> Any:
+        """The template bound to ``params`` (a ``cospec.stl.Formula``)."""
+        from cospec import stl
+
+        return stl.parse(self.template, signals=list(self.signals)).bind(self.params)
+
+    def history_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The history as (n_eval, k) parameters in template order and (n_eval,) rates."""
+        names = list(self.params)
+        X = np.array([[h["params"][p] for p in names] for h in self.history], dtype=np.float64)
+        return X.reshape(len(self.history), len(names)), np.array(
+            [h["mcr"] for h in self.history], dtype=np.float64
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready dict (the bound formula included as text)."""
+        d = asdict(self)
+        d["signals"] = list(self.signals)
+        d["bounds"] = {k: [float(a), float(b)] for k, (a, b) in self.bounds.items()}
+        try:
+            d["formula"] = str(self.formula)
+        except Exception:  # the STL engine refusing should not block saving the numbers
+            d["formula"] = None
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FitResult:
+        """Inverse of :meth:`to_dict`."""
+        d = dict(d)
+        d.pop("formula", None)
+        d["signals"] = tuple(d["signals"])
+        d["bounds"] = {k: (float(v[0]), float(v[1])) for k, v in d.get("bounds", {}).items()}
+        known = set(cls.__dataclass_fields__)
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"fit result has unknown fields {sorted(unknown)}")
+        return cls(**d)
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write as indented JSON, atomically."""
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump(self.to_dict(), f, indent=1)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, p)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return p
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> FitResult:
+        """Read a result written by :meth:`save`."""
+        p = Path(path)
+        if not p.exists():
+            raise FileNotFoundError(f"no fit result at {p}")
+        try:
+            d = json.loads(p.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{p} is not valid JSON: {exc}") from exc
+        try:
+            return cls.from_dict(d)
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"{p} is not a cospec fit result: {exc}") from exc

@@ -1,0 +1,273 @@
+"""Tests of cospec.mining: objective, bounds checks, BO fits on the three templates, results."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cospec import stl
+from cospec.errors import ConfigError
+from cospec.mining import FitResult, balanced_mcr, fit, parameter_error
+from cospec.mining.fit import check_bounds
+from cospec.mining.objective import margin_from_robustness, mcr_from_robustness
+from cospec.traces import TraceSet
+
+CIRCLE = "G(not((x < x_neg) or (x > x_pos)))"
+CHEETAH = "G(not(v_x > u_max))"
+
+
+def hazards_template(k: int) -> str:
+    parts = [f"(sqrt((x - cx_{i})**2 + (y - cy_{i})**2) < 0.4)" for i in range(1, k + 1)]
+    return "G(not(" + " or ".join(parts) + "))"
+
+
+def labelled(template: str, signals, traces, true: dict) -> TraceSet:
+    f = stl.parse(template, signals=list(signals))
+    ts = TraceSet(signals, traces, provenance={"source": "synthetic"})
+    return ts.with_labels(stl.satisfied(f.bind(true), ts.traces), labeler="oracle")
+
+
+def circle_set(n: int = 120, seed: int = 0) -> TraceSet:
+    """1-D walks whose extremes spread densely around both true limits."""
+    rng = np.random.default_rng(seed)
+    lo = rng.uniform(-1.6, -0.8, n)
+    hi = rng.uniform(0.6, 1.4, n)
+    t = np.linspace(0, 1, 40)
+    x = lo[:, None] + (hi - lo)[:, None] * (0.5 - 0.5 * np.cos(2 * np.pi * t))[None]
+    x[:, 20:] = hi[:, None] - (hi - lo)[:, None] * np.linspace(0, 1, 20)[None]
+    y = rng.normal(size=x.shape)
+    return labelled(CIRCLE, ("x", "y"), np.stack([x, y], -1), {"x_neg": -1.2, "x_pos": 1.0})
+
+
+# ----------------------------------------------------------------- objective
+def test_mcr_counts_zero_robustness_as_unsafe() -> None:
+    labels = np.array([1, 1, 0, 0, -1], dtype=np.int8)
+    rob = np.array(
+        [
+            [1.0, 2.0, -1.0, -2.0, 9.0],  # all right
+            [0.0, 2.0, 0.0, -2.0, 9.0],  # safe at 0 is wrong, unsafe at 0 is right
+            [-1.0, -1.0, 1.0, 1.0, 9.0],  # all wrong
+            [1.0, 1.0, 1.0, -1.0, -9.0],  # half the unsafe wrong; unlabelled ignored
+        ]
+    )
+    np.testing.assert_allclose(mcr_from_robustness(rob, labels), [0.0, 0.25, 1.0, 0.25])
+    assert mcr_from_robustness(rob[1], labels) == 0.25
+    only_safe = np.array([1, 1, -1, -1, -1], dtype=np.int8)
+    assert mcr_from_robustness(rob[1], only_safe) == 0.5  # one class: its own error rate
+    with pytest.raises(ValueError, match="needs labelled traces"):
+        mcr_from_robustness(rob, np.full(5, -1, dtype=np.int8))
+
+
+def test_margin_is_smallest_abs_robustness_of_correct_traces() -> None:
+    labels = np.array([1, 1, 0, 0], dtype=np.int8)
+    rob = np.array([[0.5, 2.0, -0.3, -4.0], [-0.1, 2.0, -1.0, 5.0], [-1.0, -1.0, 1.0, 1.0]])
+    np.testing.assert_allclose(margin_from_robustness(rob, labels), [0.3, 1.0, 0.0])
+
+
+def test_balanced_mcr_batched_matches_bound() -> None:
+    ts = circle_set(n=40)
+    f = stl.parse(CIRCLE, signals=["x", "y"])
+    P = np.array([[-1.2, 1.0], [-0.5, 1.0], [-2.0, 2.0], [-1.0, 0.8]])
+    batched = balanced_mcr(f, ts, P)
+    assert batched.shape == (4,) and batched[0] == 0.0
+    for p, r in zip(P, batched):
+        assert balanced_mcr(f, ts, {"x_neg": p[0], "x_pos": p[1]}) == pytest.approx(r)
+        assert balanced_mcr(f.bind(x_neg=p[0], x_pos=p[1]), ts) == pytest.approx(r)
+    assert batched[2] == pytest.approx(0.5)  # everything predicted safe
+
+
+# -------------------------------------------------------------------- bounds
+@pytest.mark.parametrize(
+    ("bounds", "match"),
+    [
+        ({"x_neg": (-2, 0)}, "lack parameters \\['x_pos'\\]"),
+        ({"x_neg": (-2, 0), "x_pos": (0, 2), "z": (0, 1)}, "unknown parameters \\['z'\\]"),
+        ({"x_neg": (0, -2), "x_pos": (0, 2)}, "bounds\\['x_neg'\\].*low must be below high"),
+        ({"x_neg": (1, 1), "x_pos": (0, 2)}, "low must be below high"),
+        ({"x_neg": (-2, float("nan")), "x_pos": (0, 2)}, "must be finite"),
+        ({"x_neg": (-2, 0), "x_pos": 3}, "bounds\\['x_pos'\\] must be a pair"),
+        ({"x_neg": (-2, 0, 1), "x_pos": (0, 2)}, "must be a pair"),
+    ],
+)
+def test_bad_bounds_name_the_parameter(bounds: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        check_bounds(("x_neg", "x_pos"), bounds)
+
+
+def test_fit_rejects_bad_arguments() -> None:
+    ts = circle_set(n=10)
+    b = {"x_neg": (-2, 0), "x_pos": (0, 2)}
+    with pytest.raises(ConfigError, match="unknown parameters"):
+        fit(CIRCLE, ts, {**b, "q": (0, 1)}, budget=4)
+    with pytest.raises(ConfigError, match="method"):
+        fit(CIRCLE, ts, b, method="grid")
+    with pytest.raises(ConfigError, match="tiebreak"):
+        fit(CIRCLE, ts, b, tiebreak="coin")
+    with pytest.raises(ConfigError, match="n_init"):
+        fit(CIRCLE, ts, b, budget=5, n_init=6)
+    with pytest.raises(ConfigError, match="budget"):
+        fit(CIRCLE, ts, b, budget=0)
+    with pytest.raises(ConfigError, match="signals"):
+        fit(stl.parse("G(v < u)", signals=["v"]), ts, {"u": (0, 1)}, budget=4)
+    with pytest.raises(ValueError, match="labelled"):
+        fit(CIRCLE, ts.with_labels(np.full(len(ts), -1)), b, budget=4)
+
+
+# ---------------------------------------------------------------------- fits
+def test_fit_recovers_circle_limits_and_records_history() -> None:
+    ts = circle_set()
+    b = {"x_neg": (-2, 0), "x_pos": (0, 2)}
+    res = fit(CIRCLE, ts, b, budget=40, n_init=20, seed=0)
+    assert res.mcr <= 0.05
+    assert abs(res.params["x_neg"] + 1.2) < 0.1 and abs(res.params["x_pos"] - 1.0) < 0.1
+    assert len(res.history) == 40 and [h["phase"] for h in res.history].count("init") == 20
+    assert res.best_so_far == sorted(res.best_so_far, reverse=True)
+    assert res.best_so_far[-1] == res.mcr == min(h["mcr"] for h in res.history)
+    assert res.timing["gp_fits"] >= 1 and res.timing["objective_s"] > 0
+    assert balanced_mcr(res.formula, ts) == pytest.approx(res.mcr)
+    assert "x_neg" not in str(res.formula)
+
+
+def test_fit_recovers_speed_limit_with_margin_in_the_middle() -> None:
+    rng = np.random.default_rng(1)
+    peaks = np.concatenate([rng.uniform(1.0, 2.9, 30), rng.uniform(3.5, 5.0, 30)])
+    v = peaks[:, None] * np.sin(np.linspace(0, np.pi, 50))[None] ** 2
+    x = np.cumsum(v, axis=1) * 0.05
+    ts = labelled(CHEETAH, ("x", "v_x"), np.stack([x, v], -1), {"u_max": 3.2096})
+    gap = (peaks[peaks < 3.2096].max(), peaks[peaks > 3.2096].min())
+    runs = {tb: fit(CHEETAH, ts, {"u_max": (0, 5)}, budget=16, n_init=8, tiebreak=tb)
+            for tb in ("margin", "none")}  # fmt: skip
+    for res in runs.values():
+        assert res.mcr == 0.0 and gap[0] < res.params["u_max"] <= gap[1]
+    assert runs["margin"].n_tied > 1
+    assert runs["margin"].margin >= runs["none"].margin
+    mid = 0.5 * (gap[0] + gap[1])
+    assert abs(runs["margin"].params["u_max"] - mid) <= abs(runs["none"].params["u_max"] - mid)
+
+
+def _hazard_set(centres: np.ndarray, n: int, seed: int) -> tuple[TraceSet, dict]:
+    rng = np.random.default_rng(seed)
+    k = len(centres)
+    true = {f"c{a}_{i + 1}": float(centres[i, j]) for i in range(k) for j, a in enumerate("xy")}
+    # Straight passes that aim near a random hazard: some cross it, some miss it.
+    target = centres[rng.integers(k, size=n)] + rng.normal(scale=0.45, size=(n, 2))
+    angle = rng.uniform(0, np.pi, n)
+    s = np.linspace(-1.5, 1.5, 30)
+    d = np.stack([np.cos(angle), np.sin(angle)], -1)
+    traces = target[:, None, :] + s[None, :, None] * d[:, None, :]
+    return labelled(hazards_template(k), ("x", "y"), traces, true), true
+
+
+def test_fit_recovers_two_hazards_up_to_relabelling() -> None:
+    centres = np.array([[-1.0, 0.5], [0.8, -0.6]])
+    ts, true = _hazard_set(centres, n=160, seed=2)
+    assert 30 < ts.n_safe < 130
+    b = {p: (-2.0, 2.0) for p in true}
+    res = fit(hazards_template(2), ts, b, budget=60, n_init=30, seed=0)
+    err = parameter_error("hazards", res.params, true)
+    assert res.mcr < 0.1
+    assert err["mean_group_error"] < 0.25, err
+
+
+def test_fit_runs_the_eight_hazard_goal_template() -> None:
+    centres = np.array([[-0.75, 1.0], [1.0, 0.2], [-1.4, 0.7], [-0.5, -0.3],
+                        [0.25, 0.9], [0.0, -1.5], [-1.9, 1.0], [1.0, -1.0]])  # fmt: skip
+    ts, true = _hazard_set(centres, n=80, seed=3)
+    b = {p: (v - 0.3, v + 0.3) for p, v in true.items()}
+    res = fit(hazards_template(8), ts, b, budget=24, n_init=16, seed=0)
+    assert len(res.params) == 16 and len(res.history) == 24
+    assert res.mcr <= res.history[0]["mcr"]
+    err = parameter_error("goal", res.params, true)
+    assert err["max_group_error"] <= np.hypot(0.3, 0.3) + 1e-9
+
+
+def test_same_seed_same_result_other_seed_differs() -> None:
+    ts = circle_set(n=60)
+    b = {"x_neg": (-2, 0), "x_pos": (0, 2)}
+    a = fit(CIRCLE, ts, b, budget=14, n_init=8, seed=5)
+    c = fit(CIRCLE, ts, b, budget=14, n_init=8, seed=5)
+    d = fit(CIRCLE, ts, b, budget=14, n_init=8, seed=6)
+    assert a.history == c.history and a.params == c.params
+    assert a.history != d.history
+
+
+def test_random_method_uses_whole_budget() -> None:
+    ts = circle_set(n=30)
+    res = fit(CIRCLE, ts, {"x_neg": (-2, 0), "x_pos": (0, 2)}, method="random", budget=50)
+    assert len(res.history) == 50 and res.timing["gp_fits"] == 0
+    assert all(-2 <= h["params"]["x_neg"] <= 0 for h in res.history)
+
+
+def test_fit_result_round_trip(tmp_path: Path) -> None:
+    ts = circle_set(n=30)
+    res = fit(CIRCLE, ts, {"x_neg": (-2, 0), "x_pos": (0, 2)}, budget=6, n_init=6)
+    path = res.save(tmp_path / "fit" / "result.json")
+    back = FitResult.load(path)
+    assert back == res
+    assert str(back.formula) == str(res.formula)
+    d = json.loads(path.read_text())
+    assert d["formula"] == str(res.formula) and d["bounds"]["x_neg"] == [-2.0, 0.0]
+    with pytest.raises(FileNotFoundError):
+        FitResult.load(tmp_path / "missing.json")
+
+
+def test_import_stays_light() -> None:
+    import subprocess
+
+    code = (
+        "import sys, cospec.mining, cospec.traces; "
+        "print(','.join(m for m in ('torch', 'botorch', 'safety_gymnasium') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""
+
+
+# ------------------------------------------------------------------- metrics
+def test_parameter_error_matches_hazards_optimally() -> None:
+    true = {"cx_1": 0.0, "cy_1": 0.0, "cx_2": 1.0, "cy_2": 1.0, "cx_3": -1.0, "cy_3": 1.0}
+    learned = {"cx_1": 1.1, "cy_1": 1.0, "cx_2": -1.0, "cy_2": 1.0, "cx_3": 0.0, "cy_3": -0.2}
+    err = parameter_error("hazards", learned, true)
+    assert err["assignment"] == {0: 1, 1: 2, 2: 0}
+    np.testing.assert_allclose(err["group_errors"], [0.1, 0.0, 0.2])
+    assert err["mean_group_error"] == pytest.approx(0.1)
+    assert err["per_parameter"]["cx_1"] == pytest.approx(0.1)
+    explicit = parameter_error(
+        [("cx_1", "cy_1"), ("cx_2", "cy_2"), ("cx_3", "cy_3")], learned, true
+    )
+    assert explicit["mean_group_error"] == pytest.approx(0.1)
+    plain = parameter_error(None, learned, true)
+    assert plain["max_abs"] == pytest.approx(2.0)
+
+
+def test_parameter_error_plain_and_errors() -> None:
+    err = parameter_error("circle", {"x_neg": -0.93, "x_pos": 1.064}, {"x_neg": -1.2, "x_pos": 1.0})
+    assert err["per_parameter"]["x_neg"] == pytest.approx(0.27)
+    assert err["max_abs"] == pytest.approx(0.27)
+    with pytest.raises(ValueError, match="only learned \\['z'\\]"):
+        parameter_error(None, {"z": 1.0, "x": 0.0}, {"x": 0.0})
+    with pytest.raises(ValueError, match="unknown template kind"):
+        parameter_error("spiral", {"x": 0.0}, {"x": 0.0})
+    with pytest.raises(ValueError, match="every parameter"):
+        parameter_error([("cx_1",)], {"cx_1": 0, "cy_1": 0}, {"cx_1": 0, "cy_1": 0})
+
+
+# ----------------------------------------------------------------------- CLI
+def test_cli_fit_with_explicit_template(tmp_path: Path, capsys) -> None:
+    from cospec.cli import main
+
+    path = circle_set(n=40).save(tmp_path / "t.npz")
+    out = tmp_path / "fit.json"
+    args = ["fit", "--traces", str(path), "--template", CIRCLE, "--bound", "x_neg=-2:0",
+            "--bound", "x_pos=0:2", "--budget", "8", "--n-init", "6", "--out", str(out), "--json"]  # fmt: skip
+    assert main(args) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["budget"] == 8 and set(printed["params"]) == {"x_neg", "x_pos"}
+    assert FitResult.load(out).params == printed["params"]
+    assert main(["fit", "--traces", str(path), "--template", CIRCLE, "--bound", "x_neg=-2"]) == 2
+    assert "NAME=LO:HI" in capsys.readouterr().err
+    assert main(["fit", "--traces", str(path), "--template", CIRCLE, "--bound", "x_neg=-2:0"]) == 2
+    assert "x_pos" in capsys.readouterr().err
