@@ -16,15 +16,12 @@ __all__ = ["LABELERS", "make_labeler"]
 LABELERS = ("oracle", "terminal", "folder", "web")
 
 
-def _classes() -> dict[str, type]:
-    from cospec.labeling.web import WebLabeler
+def _class(name: str) -> type:
+    if name == "web":  # FastAPI and uvicorn only when the web page is wanted
+        from cospec.labeling.web import WebLabeler
 
-    return {
-        "oracle": OracleLabeler,
-        "terminal": TerminalLabeler,
-        "folder": FolderLabeler,
-        "web": WebLabeler,
-    }
+        return WebLabeler
+    return {"oracle": OracleLabeler, "terminal": TerminalLabeler, "folder": FolderLabeler}[name]
 
 
 def make_labeler(name: str, **options: Any) -> Labeler:
@@ -33,10 +30,9 @@ def make_labeler(name: str, **options: Any) -> Labeler:
     Options are the labeller's constructor arguments; None values are dropped, so a caller can
     pass its command-line options straight through. ConfigError names a wrong name or option.
     """
-    classes = _classes()
-    if name not in classes:
+    if name not in LABELERS:
         raise ConfigError(f"labeler must be one of {', '.join(LABELERS)}; got {name!r}")
-    cls = classes[name]
+    cls = _class(name)
     options = {k: v for k, v in options.items() if v is not None}
     accepted = [p for p in inspect.signature(cls.__init__).parameters if p != "self"]
     for key in options:

@@ -1,0 +1,227 @@
+"""Oracle, terminal and folder labellers, the factory, plots and text summaries."""
+
+from __future__ import annotations
+
+import csv
+import io
+import threading
+import time
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from cospec.errors import ConfigError
+from cospec.labeling import (
+    FolderLabeler,
+    LabelContext,
+    LabelingAborted,
+    OracleLabeler,
+    TerminalLabeler,
+    make_labeler,
+    write_animation,
+)
+from cospec.labeling.folder import parse_label, read_labels_csv
+from cospec.labeling.plots import trace_png
+from cospec.labeling.store import LabelBatch
+from cospec.labeling.summary import ascii_map, sparkline, trace_summary
+from cospec.stl import parse
+from cospec.traces import TraceSet
+
+XY = {
+    "kind": "xy",
+    "xlim": [-2.0, 2.0],
+    "ylim": [-2.0, 2.0],
+    "hazards": [[0.5, 0.5, 0.3]],
+    "circle_radius": 1.5,
+    "walls_x": [-1.125, 1.125],
+}
+TIME = {"kind": "time", "signal": "v"}
+
+
+def circle_traces(n: int = 4, T: int = 60) -> TraceSet:
+    """Circles of growing radius: the larger ones leave the band x in [-1.2, 1.0]."""
+    t = np.linspace(0, 2 * np.pi, T)
+    radii = np.linspace(0.6, 1.6, n)
+    arr = np.stack([np.stack([r * np.cos(t), r * np.sin(t)], axis=-1) for r in radii])
+    return TraceSet(["x", "y"], arr)
+
+
+def ctx(tmp_path, iteration: int = 1, scene=XY) -> LabelContext:
+    return LabelContext(tmp_path, iteration, "circle", scene, labeller="tester")
+
+
+# -- oracle ---------------------------------------------------------------------------------
+def test_oracle_labels_by_true_formula():
+    f = parse("G(not((x < a) or (x > b)))", signals=["x", "y"]).bind(a=-1.2, b=1.0)
+    ts = circle_traces()
+    labels = OracleLabeler(f).label(ts, None)
+    assert labels.dtype == bool
+    np.testing.assert_array_equal(labels, [True, True, False, False])
+    assert make_labeler("oracle", formula=f).name == "oracle"
+
+
+def test_oracle_refuses_unbound_formula():
+    with pytest.raises(ValueError, match="unbound"):
+        OracleLabeler(parse("G(x < a)", signals=["x"]))
+
+
+# -- factory --------------------------------------------------------------------------------
+def test_make_labeler_names_bad_input():
+    with pytest.raises(ConfigError, match="labeler must be one of oracle, terminal"):
+        make_labeler("crowd")
+    with pytest.raises(ConfigError, match="needs the true formula"):
+        make_labeler("oracle")
+    with pytest.raises(ConfigError, match="no option 'port'"):
+        make_labeler("folder", port=3)
+    with pytest.raises(ConfigError, match="poll_s"):
+        make_labeler("folder", poll_s=0)
+    lab = make_labeler("web", host="127.0.0.1", port=0, token=None)
+    assert lab.name == "web" and lab.port == 0
+
+
+# -- terminal -------------------------------------------------------------------------------
+def test_terminal_labeler_asks_once_per_trace_and_resumes(tmp_path):
+    ts = circle_traces()
+    out = io.StringIO()
+    # safe, unsafe, a typo, skip, then quit
+    with pytest.raises(LabelingAborted, match="2 traces unlabelled"):
+        TerminalLabeler(io.StringIO("s\nu\nmaybe\nk\nq\n"), out).label(ts, ctx(tmp_path))
+    text = out.getvalue()
+    assert "trace 1 of 4" in text and "please answer" in text
+    assert "+" + "-" * 48 + "+" in text and "E" in text  # the ascii map
+    assert (tmp_path / "to_label/iter_001/plots/trace_001.png").is_file()
+    # resume: only traces 4 and the skipped 3 are asked; z undoes trace 4's label
+    out2 = io.StringIO()
+    labels = TerminalLabeler(io.StringIO("s\nz\nu\ns\n"), out2).label(ts, ctx(tmp_path))
+    text2 = out2.getvalue()
+    assert "trace 1 of 4" not in text2 and "trace 2 of 4" not in text2
+    assert "took back the label of trace 4" in text2
+    np.testing.assert_array_equal(labels, [True, False, True, False])
+    # a third call returns the closed batch's labels without asking anything
+    out3 = io.StringIO()
+    again = TerminalLabeler(io.StringIO(""), out3).label(ts, ctx(tmp_path))
+    np.testing.assert_array_equal(again, labels)
+    assert out3.getvalue() == ""
+
+
+def test_terminal_labeler_end_of_input_keeps_labels(tmp_path):
+    ts = circle_traces(n=2)
+    with pytest.raises(LabelingAborted, match="input ended"):
+        TerminalLabeler(io.StringIO("u\n"), io.StringIO()).label(ts, ctx(tmp_path))
+    assert LabelBatch(tmp_path / "to_label/iter_001").labels() == ["unsafe", None]
+
+
+# -- folder ---------------------------------------------------------------------------------
+def test_parse_label_and_csv_problems(tmp_path):
+    assert parse_label(" Safe ") == "safe" and parse_label("0") == "unsafe"
+    assert parse_label("") is None
+    with pytest.raises(ValueError, match="not a label"):
+        parse_label("fine")
+    path = tmp_path / "labels.csv"
+    path.write_text("trace,label\n1,safe\n2,perhaps\nx,safe\n9,u\n3,\n")
+    cells, problems = read_labels_csv(path, 3)
+    assert cells == {0: "safe", 2: None}
+    assert len(problems) == 3
+    assert any("line 3" in p and "perhaps" in p for p in problems)
+    assert any("no trace 9" in p for p in problems)
+
+
+def _person(label_dir, answers, delay=0.05):
+    """Fill labels.csv the way a person would: one row at a time, saving in between."""
+    path = label_dir / "labels.csv"
+    deadline = time.monotonic() + 30
+    while not path.exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    for k in range(1, len(answers) + 1):
+        time.sleep(delay)
+        rows = list(csv.reader(path.open()))
+        for row, answer in zip(rows[1 : k + 1], answers[:k]):
+            row[1] = answer
+        with path.open("w", newline="") as fh:  # written in place, as an editor might
+            csv.writer(fh).writerows(rows)
+
+
+def test_folder_labeler_round_trip_with_scripted_person(tmp_path):
+    ts = circle_traces()
+    context = ctx(tmp_path)
+    answers = ["safe", "u", "1", "unsafe"]
+    person = threading.Thread(target=_person, args=(context.label_dir, answers))
+    person.start()
+    out = io.StringIO()
+    labels = FolderLabeler(poll_s=0.05, timeout_s=60, output=out, progress=False).label(
+        ts, context
+    )
+    person.join()
+    np.testing.assert_array_equal(labels, [True, False, True, False])
+    d = context.label_dir
+    assert sorted(p.name for p in (d / "plots").iterdir()) == [
+        f"trace_{i:03d}.png" for i in range(1, 5)
+    ]
+    assert (d / "README.txt").is_file() and "labels.csv" in out.getvalue()
+    records = LabelBatch(d).log.records()
+    assert [r.index for r in records] == [0, 1, 2, 3]
+    assert {r.labeller for r in records} == {"tester"}
+
+
+def test_folder_labeler_counts_labels_given_elsewhere(tmp_path):
+    """Labels already in the log (web page, earlier run) are not asked for again."""
+    ts = circle_traces(n=3)
+    context = ctx(tmp_path)
+    from cospec.labeling.protocol import open_batch
+
+    batch = open_batch(ts, context)
+    batch.give(0, "unsafe", "web")
+    batch.give(1, "safe", "web")
+
+    def finish():
+        deadline = time.monotonic() + 30
+        while not (context.label_dir / "labels.csv").exists() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        LabelBatch(context.label_dir).give(2, "safe", "web")
+
+    t = threading.Thread(target=finish)
+    t.start()
+    labels = FolderLabeler(poll_s=0.05, timeout_s=30, output=io.StringIO(), progress=False).label(
+        ts, context
+    )
+    t.join()
+    np.testing.assert_array_equal(labels, [False, True, True])
+    rows = list(csv.reader((context.label_dir / "labels.csv").open()))
+    assert rows[0] == ["trace", "label", "plot"]
+    assert rows[1][:2] == ["1", "unsafe"] and rows[3][:2] == ["3", ""]
+
+
+# -- plots and summaries --------------------------------------------------------------------
+def test_plots_for_both_scene_kinds():
+    xy = trace_png(circle_traces(1).traces[0], ["x", "y"], XY, title="t")
+    img = Image.open(io.BytesIO(xy))
+    assert img.format == "PNG" and img.size[0] >= 500
+    v = np.linspace(0, 4, 50)[:, None]
+    timg = Image.open(io.BytesIO(trace_png(v, ["v"], TIME)))
+    assert timg.size[0] > timg.size[1]
+    with pytest.raises(ConfigError, match="scene.signal"):
+        trace_png(v, ["v"], {"kind": "time", "signal": "speed"})
+    with pytest.raises(ConfigError, match="scene.kind"):
+        trace_png(v, ["v"], {"kind": "3d"})
+
+
+def test_write_animation_gif(tmp_path):
+    frames = np.zeros((4, 16, 20, 3), dtype=np.uint8)
+    frames[:, :, :, 0] = np.arange(4)[:, None, None] * 60
+    path = write_animation(frames, tmp_path / "anim" / "trace_001.gif", fps=5)
+    gif = Image.open(path)
+    assert gif.format == "GIF" and gif.n_frames == 4 and gif.size == (20, 16)
+    with pytest.raises(ValueError, match="uint8"):
+        write_animation(frames.astype(float), tmp_path / "x.gif")
+    with pytest.raises(ValueError, match="shape"):
+        write_animation(frames[0], tmp_path / "x.gif")
+
+
+def test_text_summaries():
+    tr = circle_traces(1).traces[0]
+    s = trace_summary(tr, ["x", "y"], XY)
+    assert s.startswith("60 steps · start (0.60, 0.00)") and "path length 3.77" in s
+    assert sparkline(np.arange(8.0), 8) == "▁▂▃▄▅▆▇█"
+    m = ascii_map(tr, ["x", "y"], XY, width=40).splitlines()
+    assert len({len(line) for line in m}) == 1 and "o" in "".join(m) and "|" in m[1]
