@@ -158,7 +158,7 @@ def test_pushdown_equals_plain_evaluation():
     P = rng.uniform(-1, 1, size=(5, len(f.parameters)))
     fast = robustness(f, traces, params=P, lengths=lengths)
     valid = np.arange(40)[None] < lengths[:, None]
-    ctx = Context(traces, P, {n: i for i, n in enumerate(f.parameters)}, valid)
+    ctx = Context.from_traces(traces, P, {n: i for i, n in enumerate(f.parameters)}, valid)
     slow = np.broadcast_to(eval_formula(f.tree, ctx), (5, 15, 40))[..., 0]
     np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-12)
 

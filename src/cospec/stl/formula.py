@@ -181,7 +181,7 @@ def _evaluate(formula: Formula, X: np.ndarray, valid, P) -> np.ndarray:
         vc = None if valid is None else valid[n0 : n0 + n_chunk]
         for m0 in range(0, M, m_chunk):
             Pc = None if P is None else P[m0 : m0 + m_chunk]
-            ctx = Context(Xc, Pc, index, vc)
+            ctx = Context.from_traces(Xc, Pc, index, vc)
             with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
                 value = value_at_zero(formula.tree, ctx)
             out[m0 : m0 + m_chunk, n0 : n0 + n_chunk] = value

@@ -16,6 +16,7 @@ the signal expression, and each parameter vector costs ``O(N)`` instead of ``O(N
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -31,18 +32,24 @@ CHUNK_ELEMENTS = 1 << 21
 class Context:
     """What one evaluation reads: signals, parameter vectors and which samples are real."""
 
-    X: np.ndarray  # (N, T, S)
+    columns: np.ndarray  # (S, M or 1, N, T): each signal's values (a view of the traces)
     P: np.ndarray | None  # (M, k) or None
     param_index: dict[str, int]
     valid: np.ndarray | None  # (N, T) bool, None when every sample is real
     cache: dict = field(default_factory=dict)
 
+    @classmethod
+    def from_traces(cls, X: np.ndarray, P, param_index, valid) -> Context:
+        """A context over traces ``X`` shaped (N, T, S)."""
+        columns = np.moveaxis(X, -1, 0)[:, None]
+        return cls(columns, P, param_index, valid)
+
     @property
     def T(self) -> int:
-        return self.X.shape[1]
+        return self.columns.shape[-1]
 
     def first_sample(self) -> Context:
-        return Context(self.X[:, :1], self.P, self.param_index, None)
+        return Context(self.columns[..., :1], self.P, self.param_index, None)
 
 
 # ---------------------------------------------------------------------------- expressions
@@ -57,7 +64,7 @@ def eval_expr(e, ctx: Context):
     if isinstance(e, ast.Num):
         return np.float64(e.value)
     if isinstance(e, ast.Signal):
-        return ctx.X[None, :, :, e.index]
+        return ctx.columns[e.index]
     if isinstance(e, ast.Param):
         return ctx.P[:, ctx.param_index[e.name], None, None]
     if isinstance(e, ast.Neg):
@@ -117,9 +124,136 @@ def reduce_expr(e, ctx: Context, op: str):
     elif isinstance(e, ast.BinOp) and e.op == "-" and _time_invariant(e.left):
         result = _as_reduced(eval_expr(e.left, ctx)) - reduce_expr(e.right, ctx, _FLIP[op])
     else:
-        result = _masked_reduce(eval_expr(e, ctx), ctx, op)
+        terms = separable_terms(e) if ctx.P is not None and _has_params(e) else None
+        if terms is not None:
+            result = _reduce_separable(e, terms, ctx, op)
+        else:
+            result = _masked_reduce(eval_expr(e, ctx), ctx, op)
     ctx.cache[key] = result
     return result
+
+
+# -- expressions that mix parameters and signals
+
+MAX_TERMS = 12
+
+
+def _has_params(e) -> bool:
+    return any(isinstance(n, ast.Param) for n in ast.walk(e))
+
+
+def _times(a, b):
+    """Product of two coefficients or features (None stands for the constant 1)."""
+    if a is None:
+        return b
+    if b is None:
+        return a
+    return ast.BinOp("*", a, b)
+
+
+def _expand(e):
+    """``e`` as a list of (coefficient, feature) terms: coefficients depend on parameters only,
+    features on signals only (None for 1). None when ``e`` does not split that way."""
+    if _time_invariant(e):
+        return [(e, None)]
+    if not _has_params(e):
+        return [(None, e)]
+    if isinstance(e, ast.Neg):
+        inner = _expand(e.arg)
+        return None if inner is None else [(_times(ast.Num(-1.0), c), f) for c, f in inner]
+    if isinstance(e, ast.BinOp):
+        if e.op == "/" and _time_invariant(e.right):
+            inner = _expand(e.left)
+            if inner is None:
+                return None
+            return [(ast.BinOp("/", c if c is not None else ast.Num(1.0), e.right), f)
+                    for c, f in inner]  # fmt: skip
+        left, right = _expand(e.left), _expand(e.right)
+        if left is None or right is None:
+            return None
+        if e.op == "+":
+            return left + right
+        if e.op == "-":
+            return left + [(_times(ast.Num(-1.0), c), f) for c, f in right]
+        if e.op == "*":
+            terms = [(_times(cl, cr), _times(fl, fr)) for cl, fl in left for cr, fr in right]
+            return terms if len(terms) <= 4 * MAX_TERMS else None
+        return None
+    if isinstance(e, ast.Pow) and isinstance(e.exponent, ast.Num):
+        k = e.exponent.value
+        if float(k).is_integer() and 1 <= k <= 4:
+            base = _expand(e.base)
+            if base is None:
+                return None
+            terms = base
+            for _ in range(int(k) - 1):
+                terms = [(_times(c1, c2), _times(f1, f2)) for c1, f1 in terms for c2, f2 in base]
+            return terms
+    return None
+
+
+@lru_cache(maxsize=256)
+def separable_terms(e):
+    """``e`` as sum_k coef_k(params) * feature_k(signals), grouped, or None.
+
+    Terms whose coefficient is a plain number are folded into one feature; the constant term is
+    dropped (it does not move the arg-min/arg-max over time).
+    """
+    terms = _expand(e)
+    if terms is None:
+        return None
+    fixed = []  # (number, feature): coefficient without parameters
+    by_feature: dict = {}
+    for coef, feat in terms:
+        if feat is None:
+            continue
+        if coef is None or not _has_params(coef):
+            fixed.append((coef, feat))
+        else:
+            by_feature.setdefault(feat, []).append(coef)
+    out = [(_fold_sum(coefs), feat) for feat, coefs in by_feature.items()]
+    if fixed:
+        fixed_feature = _fold_sum([_times(c, f) for c, f in fixed])
+        out.append((None, fixed_feature))
+    return tuple(out) if 0 < len(out) <= MAX_TERMS else None
+
+
+def _fold_sum(items):
+    out = items[0]
+    for item in items[1:]:
+        out = ast.BinOp("+", out, item)
+    return out
+
+
+def _reduce_separable(e, terms, ctx: Context, op: str):
+    """min or max over time of a parameter-and-signal expression.
+
+    The arg-min over time is found with one matrix product of the coefficients (M, K) by the
+    features (K, N*T); the value is then recomputed exactly from the original expression at
+    that time step, so results match a plain evaluation.
+    """
+    M = ctx.P.shape[0]
+    N, T = ctx.columns.shape[2], ctx.T
+    coefs = np.empty((M, len(terms)))
+    for k, (coef, _) in enumerate(terms):
+        if coef is None:
+            coefs[:, k] = 1.0
+        else:
+            coefs[:, k] = np.broadcast_to(np.asarray(eval_expr(coef, ctx)).reshape(-1), (M,))
+    fkey = ("features", tuple(feat for _, feat in terms))
+    feats = ctx.cache.get(fkey)
+    if feats is None:  # shared by every expression with the same features (e.g. each hazard)
+        feats = np.empty((len(terms), N * T))
+        for k, (_, feat) in enumerate(terms):
+            feats[k] = np.broadcast_to(eval_expr(feat, ctx), (1, N, T)).reshape(-1)
+        ctx.cache[fkey] = feats
+    approx = (coefs @ feats).reshape(M, N, T)
+    if ctx.valid is not None:
+        approx[:, ~ctx.valid] = np.inf if op == "min" else -np.inf
+    idx = approx.argmin(axis=-1) if op == "min" else approx.argmax(axis=-1)
+    picked = ctx.columns[:, 0, np.arange(N)[None, :], idx][..., None]  # (S, M, N, 1)
+    exact = eval_expr(e, Context(picked, ctx.P, ctx.param_index, None))
+    return np.broadcast_to(exact, (M, N, 1))[..., 0]
 
 
 def _as_reduced(value):
