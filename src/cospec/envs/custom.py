@@ -1,0 +1,224 @@
+"""A user's own case study, read from a YAML file.
+
+Example (every key is described in docs/envs.md)::
+
+    name: point_band
+    env_id: SafetyPointCircle1-v0
+    signals:                      # name: source, or name: {source: ..., at_reset: ...}
+      x: task.agent.pos[0]
+      y: task.agent.pos[1]
+    template: "G(not((x < lo) or (x > hi)))"
+    bounds: {lo: [-2, 0], hi: [0, 2]}
+    true_params: {lo: -1.0, hi: 1.0}   # optional (or true_formula: "G(...)")
+    episode_length: 500
+    delta: 0.9
+
+Imports pyyaml, numpy and cospec.stl only.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from cospec.envs.cases import Case
+from cospec.errors import ConfigError
+
+__all__ = ["load_case", "case_from_dict"]
+
+_REQUIRED = ("env_id", "signals", "template", "bounds", "episode_length")
+_DEFAULTS: dict[str, Any] = {
+    "delta": 0.9,
+    "rollouts_per_iteration": 50,
+    "total_steps": 100_000,
+    "steps_per_epoch": 1000,
+    "gamma": 0.9,
+    "fit_n_init": 50,
+    "fit_budget": 100,
+}
+_OPTIONAL = (
+    "name",
+    "description",
+    "true_params",
+    "true_formula",
+    "options",
+    "env_setup",
+    "env_kwargs",
+    "scene",
+)
+_KNOWN = set(_REQUIRED) | set(_DEFAULTS) | set(_OPTIONAL)
+
+
+def _where(source: str, key: str) -> str:
+    return f"{source}: {key}"
+
+
+def _signals(value: Any, source: str) -> tuple[list[str], list[str], list[str | None]]:
+    """Signals as a mapping name -> source, or a list of {name, source, at_reset}."""
+    items: list[tuple[str, Any]]
+    if isinstance(value, Mapping):
+        items = [(str(k), v) for k, v in value.items()]
+    elif isinstance(value, list):
+        items = []
+        for i, entry in enumerate(value):
+            if not isinstance(entry, Mapping) or "name" not in entry:
+                raise ConfigError(
+                    f"{_where(source, f'signals[{i}]')}: expected a mapping with name and source"
+                )
+            items.append((str(entry["name"]), {k: v for k, v in entry.items() if k != "name"}))
+    else:
+        raise ConfigError(
+            f"{_where(source, 'signals')}: expected a mapping name -> source, got {value!r}"
+        )
+    if not items:
+        raise ConfigError(f"{_where(source, 'signals')}: name at least one signal")
+    names, sources, resets = [], [], []
+    for name, spec in items:
+        if isinstance(spec, str):
+            src, at_reset = spec, None
+        elif isinstance(spec, Mapping):
+            unknown = sorted(set(spec) - {"source", "at_reset"})
+            if unknown or "source" not in spec:
+                raise ConfigError(
+                    f"{_where(source, f'signals.{name}')}: expected keys source and optional "
+                    f"at_reset; got {sorted(spec)}"
+                )
+            src = spec["source"]
+            at_reset = spec.get("at_reset")
+            if at_reset is not None:
+                at_reset = str(at_reset)
+        else:
+            raise ConfigError(
+                f"{_where(source, f'signals.{name}')}: expected a source string, got {spec!r}"
+            )
+        if not isinstance(src, str):
+            raise ConfigError(f"{_where(source, f'signals.{name}.source')}: must be a string")
+        from cospec.envs.signals import parse_source
+
+        parse_source(src, _where(source, f"signals.{name}"))
+        if at_reset is not None:
+            parse_source(at_reset, _where(source, f"signals.{name}.at_reset"))
+        names.append(name)
+        sources.append(src)
+        resets.append(at_reset)
+    return names, sources, resets
+
+
+def _bounds(value: Any, source: str) -> dict[str, tuple[float, float]]:
+    if not isinstance(value, Mapping) or not value:
+        raise ConfigError(f"{_where(source, 'bounds')}: expected a mapping name -> [low, high]")
+    out = {}
+    for name, pair in value.items():
+        if (
+            not isinstance(pair, list | tuple)
+            or len(pair) != 2
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in pair)
+        ):
+            raise ConfigError(
+                f"{_where(source, f'bounds.{name}')}: expected [low, high], got {pair!r}"
+            )
+        out[str(name)] = (float(pair[0]), float(pair[1]))
+    return out
+
+
+def _number_map(value: Any, source: str, key: str) -> dict[str, float]:
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{_where(source, key)}: expected a mapping name -> number")
+    out = {}
+    for name, v in value.items():
+        if not isinstance(v, int | float) or isinstance(v, bool):
+            raise ConfigError(f"{_where(source, f'{key}.{name}')}: expected a number, got {v!r}")
+        out[str(name)] = float(v)
+    return out
+
+
+def _mapping(value: Any, source: str, key: str) -> dict[str, Any]:
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{_where(source, key)}: expected a mapping, got {value!r}")
+    return {str(k): v for k, v in value.items()}
+
+
+def case_from_dict(data: Mapping[str, Any], source: str = "case") -> Case:
+    """A Case from plain data (the parsed YAML); errors name the offending key."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{source}: expected a mapping of case fields at the top level")
+    unknown = sorted(set(data) - _KNOWN)
+    if unknown:
+        raise ConfigError(f"{source}: unknown key(s) {unknown}; known keys: {sorted(_KNOWN)}")
+    missing = [k for k in _REQUIRED if k not in data]
+    if missing:
+        raise ConfigError(f"{source}: missing required key(s) {missing}")
+    names, sources, resets = _signals(data["signals"], source)
+    for key in ("env_id", "template"):
+        if not isinstance(data[key], str) or not data[key].strip():
+            raise ConfigError(f"{_where(source, key)}: expected a non-empty string")
+    if "true_params" in data and "true_formula" in data:
+        raise ConfigError(f"{source}: give true_params or true_formula, not both")
+    true_params = (
+        _number_map(data["true_params"], source, "true_params") if "true_params" in data else None
+    )
+    true_formula = data.get("true_formula")
+    if true_formula is not None and not isinstance(true_formula, str):
+        raise ConfigError(f"{_where(source, 'true_formula')}: expected a formula string")
+    values = {k: data.get(k, v) for k, v in _DEFAULTS.items()}
+    for key in ("rollouts_per_iteration", "total_steps", "steps_per_epoch", "fit_n_init",
+                "fit_budget"):  # fmt: skip
+        v = values[key]
+        if isinstance(v, float) and v.is_integer():
+            values[key] = int(v)  # YAML reads 1e6 as a float
+    episode_length = data["episode_length"]
+    if isinstance(episode_length, float) and episode_length.is_integer():
+        episode_length = int(episode_length)
+    for key in ("delta", "gamma"):
+        if not isinstance(values[key], int | float) or isinstance(values[key], bool):
+            raise ConfigError(f"{_where(source, key)}: expected a number, got {values[key]!r}")
+    scene = _mapping(data.get("scene"), source, "scene")
+    if not scene:
+        if "x" in names and "y" in names:
+            scene = {"kind": "xy", "xlim": None, "ylim": None, "hazards": [],
+                     "circle_radius": None, "walls_x": []}  # fmt: skip
+        else:
+            scene = {"kind": "time", "signal": names[0]}
+    default_name = Path(source).stem if source.endswith((".yaml", ".yml")) else "custom"
+    return Case(
+        name=str(data.get("name", default_name)),
+        env_id=data["env_id"].strip(),
+        description=str(data.get("description", "")),
+        signals=tuple(names),
+        signal_sources=tuple(sources),
+        reset_sources=tuple(resets),
+        template=data["template"],
+        bounds=_bounds(data["bounds"], source),
+        true_params=true_params,
+        true_formula_text=true_formula,
+        episode_length=episode_length,
+        delta=float(values["delta"]),
+        rollouts_per_iteration=values["rollouts_per_iteration"],
+        total_steps=values["total_steps"],
+        steps_per_epoch=values["steps_per_epoch"],
+        gamma=float(values["gamma"]),
+        fit_n_init=values["fit_n_init"],
+        fit_budget=values["fit_budget"],
+        options=_mapping(data.get("options"), source, "options"),
+        env_setup=_mapping(data.get("env_setup"), source, "env_setup"),
+        env_kwargs=_mapping(data.get("env_kwargs"), source, "env_kwargs"),
+        scene=scene,
+    )
+
+
+def load_case(path: str | os.PathLike[str]) -> Case:
+    """Read a case from a YAML file; a bad or missing field gives a ConfigError naming it."""
+    import yaml
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"case file {p} does not exist")
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"case file {p} is not valid YAML: {exc}") from exc
+    return case_from_dict(data, source=str(p))

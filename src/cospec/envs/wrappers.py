@@ -1,0 +1,67 @@
+"""The Gymnasium wrapper every cospec env wears: 5-tuple API, signals and env cost in info.
+
+Imports gymnasium and numpy; import it only where an env is made.
+"""
+
+from __future__ import annotations
+
+from typing import Any, SupportsFloat
+
+import gymnasium
+
+from cospec.envs.signals import SignalReader
+
+__all__ = ["CaseEnv"]
+
+
+class CaseEnv(gymnasium.Wrapper):
+    """Standard 5-tuple steps, with ``info["signal"]`` and ``info["env_cost"]``.
+
+    Safety-Gymnasium envs return ``(obs, reward, cost, terminated, truncated, info)``; this
+    wrapper returns ``(obs, reward, terminated, truncated, info)`` with the cost moved to
+    ``info["env_cost"]`` (for plain Gymnasium envs: ``info["cost"]`` if present, else 0.0).
+    ``info["signal"]`` is a float64 vector in ``signal_names`` order, at reset and at every
+    step. The first ``reset()`` without a seed uses the seed given here.
+    """
+
+    def __init__(
+        self,
+        env: gymnasium.Env,
+        reader: SignalReader,
+        seed: int | None = None,
+        case: Any = None,
+    ) -> None:
+        super().__init__(env)
+        self.reader = reader
+        self.signal_names: tuple[str, ...] = reader.names
+        self.case = case
+        self._pending_seed = seed
+        if seed is not None:
+            self.action_space.seed(int(seed))
+            self.observation_space.seed(int(seed))
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        """Reset; the signal of the initial state is in ``info["signal"]``."""
+        if seed is None and self._pending_seed is not None:
+            seed = self._pending_seed
+        self._pending_seed = None
+        obs, info = self.env.reset(seed=seed, options=options)
+        info = dict(info)
+        info["signal"] = self.reader.at_reset(self.env.unwrapped, info)
+        info["env_cost"] = 0.0
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """One step; the env's own cost is in ``info["env_cost"]``."""
+        out = self.env.step(action)
+        if len(out) == 6:
+            obs, reward, cost, terminated, truncated, info = out
+        else:
+            obs, reward, terminated, truncated, info = out
+            cost = info.get("cost", 0.0)
+        info = dict(info)
+        info["env_cost"] = float(cost)
+        info["signal"] = self.reader.at_step(self.env.unwrapped, info)
+        return obs, float(reward), bool(terminated), bool(truncated), info
