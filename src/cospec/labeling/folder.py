@@ -136,6 +136,8 @@ class FolderLabeler:
 
     def label(self, traces: TraceSet, context: LabelContext) -> np.ndarray:
         """Block until every trace has a label; bool array, True = safe."""
+        if len(traces) == 0:
+            return np.zeros(0, dtype=bool)
         out = self.output or sys.stdout
         batch = open_batch(traces, context)
         done = batch.close()

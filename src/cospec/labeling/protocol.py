@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import numpy as np
 
 from cospec.errors import CospecError
-from cospec.labeling.store import LabelBatch, check_labeller, label_dir_for
+from cospec.labeling.store import LabelBatch, animation_path, check_labeller, label_dir_for
 
 if TYPE_CHECKING:
     from cospec.traces import TraceSet
@@ -58,6 +58,10 @@ class LabelContext:
     def label_dir(self) -> Path:
         """``run_dir/to_label/iter_NNN``: the batch folder of this iteration."""
         return label_dir_for(self.run_dir, self.iteration)
+
+    def animation_path(self, index: int) -> Path:
+        """Where the animation (GIF) of trace ``index`` goes, for the page to show it."""
+        return animation_path(self.label_dir, index)
 
 
 @runtime_checkable

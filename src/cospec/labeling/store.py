@@ -53,6 +53,7 @@ __all__ = [
     "reduce_labels",
     "current_records",
     "label_dir_for",
+    "animation_path",
     "find_batches",
     "atomic_write_bytes",
     "atomic_write_text",
@@ -109,6 +110,11 @@ def atomic_write_text(path: Path, text: str) -> Path:
 def label_dir_for(run_dir: Path, iteration: int) -> Path:
     """The batch folder of one iteration: ``run_dir/to_label/iter_NNN``."""
     return Path(run_dir) / "to_label" / f"iter_{int(iteration):03d}"
+
+
+def animation_path(label_dir: Path, index: int) -> Path:
+    """``label_dir/anim/trace_NNN.gif`` (NNN = index + 1): where a rollout's animation goes."""
+    return Path(label_dir) / ANIM_DIR / f"trace_{int(index) + 1:03d}.gif"
 
 
 def find_batches(run_dir: Path) -> dict[int, Path]:
@@ -489,7 +495,7 @@ class LabelBatch:
 
     def anim_path(self, index: int) -> Path:
         """``anim/trace_NNN.gif`` (NNN = index + 1): where a rollout's animation goes."""
-        return self.label_dir / ANIM_DIR / f"trace_{int(index) + 1:03d}.gif"
+        return animation_path(self.label_dir, index)
 
     def ensure_plot(self, index: int) -> Path:
         """The PNG plot of one trace, rendered (atomically) if it is not on disk yet."""

@@ -59,6 +59,8 @@ class TerminalLabeler:
 
     def label(self, traces: TraceSet, context: LabelContext) -> np.ndarray:
         """Label every trace not labelled yet in ``context.label_dir``; bool array, True = safe."""
+        if len(traces) == 0:
+            return np.zeros(0, dtype=bool)
         batch = open_batch(traces, context)
         done = batch.close()
         if done is not None:

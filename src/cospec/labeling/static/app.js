@@ -155,14 +155,14 @@
       `<span class="dot safe"></span>${counts.safe} safe ` +
       `<span class="dot unsafe"></span>${counts.unsafe} unsafe ` +
       `<span class="dot skip"></span>${counts.skip} skipped ` +
-      `<span class="dot pending"></span>${counts.pending} to do`;
+      `<span class="dot pending"></span>${counts.pending} left`;
 
     const list = $("given");
     list.textContent = "";
     for (const rec of state.current) {
       const li = document.createElement("li");
       const time = new Date(rec.time);
-      const hhmm = isNaN(time) ? "" : time.toLocaleTimeString([], { hour: "2-digit", minute: "2-digit", second: "2-digit" });
+      const hhmm = isNaN(time) ? "" : time.toLocaleTimeString([], { hour: "2-digit", minute: "2-digit", second: "2-digit", hour12: false });
       const chip = document.createElement("span");
       chip.className = `chip small ${rec.label}`;
       chip.textContent = LABEL_TEXT[rec.label];

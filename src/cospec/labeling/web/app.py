@@ -107,7 +107,10 @@ def create_app(
         current = current_records(records, b.n)
         labels = [r.label if r else None for r in current]
         found = find_batches(run_dir)
-        given = sorted((r for r in current if r is not None), key=lambda r: r.time, reverse=True)
+        position = {id(r): k for k, r in enumerate(records)}
+        given = sorted(
+            (r for r in current if r is not None), key=lambda r: position[id(r)], reverse=True
+        )
         return {
             "iteration": b.iteration,
             "case": b.case_name,

@@ -60,6 +60,8 @@ class WebLabeler:
 
     def label(self, traces: TraceSet, context: LabelContext) -> np.ndarray:
         """Block until every trace is labelled on the page; bool array, True = safe."""
+        if len(traces) == 0:
+            return np.zeros(0, dtype=bool)
         batch = open_batch(traces, context)
         done = batch.close()
         if done is not None:
