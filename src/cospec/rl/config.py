@@ -145,7 +145,9 @@ _PAPER_STEPS = {  # case name -> (total steps, steps per epoch)
 _QUICK_STEPS = {
     "circle": (40_000, 500),
     "goal": (60_000, 1000),
-    "halfcheetah_velocity": (50_000, 1000),
+    # measured (128x128): plain TD3 first breaks v_x <= 3.2096 at ~15k steps, 100-160 of 1000
+    # steps per episode from ~23k on
+    "halfcheetah_velocity": (40_000, 1000),
 }
 
 
@@ -206,7 +208,7 @@ def quick_config(case: Any = None) -> TD3Config:
     """Small CPU runs (minutes) that still learn a policy that meets or breaks the limit."""
     total, spe = _case_steps(case, _QUICK_STEPS, (50_000, 1000))
     return TD3Config(
-        hidden_sizes=(256, 256),
+        hidden_sizes=(128, 128),  # about half the update time of 256x256 on one CPU thread
         actor_lr=3e-4,
         critic_lr=1e-3,
         gamma=0.99,

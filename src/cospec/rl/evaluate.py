@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import torch._dynamo  # noqa: F401 - must precede MuJoCo's EGL (see cospec.rl.__init__)
 
 from cospec.errors import ConfigError
 from cospec.rl.buffer import formula_costs

@@ -25,18 +25,18 @@ def _is_env(obj: Any) -> bool:
 
 
 def env_signals(env: Any) -> tuple[str, ...] | None:
-    """Signal names an environment advertises (attribute `signals` or its case's), if any."""
-    for getter in (
-        lambda e: e.get_wrapper_attr("signals"),
-        lambda e: e.unwrapped.signals,
-        lambda e: e.get_wrapper_attr("case").signals,
-    ):
-        try:
-            names = getter(env)
-        except (AttributeError, TypeError):
-            continue
-        if names:
-            return tuple(names)
+    """Signal names an environment advertises (`signal_names`, `signals` or its case's), if any."""
+    layer = env
+    while layer is not None:
+        attrs = vars(layer) if hasattr(layer, "__dict__") else {}
+        for name in ("signal_names", "signals"):
+            names = attrs.get(name, getattr(type(layer), name, None))
+            if isinstance(names, (tuple, list)) and names:
+                return tuple(names)
+        case = attrs.get("case")
+        if case is not None and getattr(case, "signals", None):
+            return tuple(case.signals)
+        layer = attrs.get("env")
     return None
 
 
