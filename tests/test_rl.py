@@ -298,3 +298,61 @@ def test_evaluate_renders_frames():
     frames = res.frames[0]
     assert frames.dtype == np.uint8 and frames.shape == (3, 64, 64, 3)
     assert frames.std() > 0
+
+
+# ---------------------------------------------------------------- the case registry and the CLI
+
+
+def test_train_on_a_case_and_evaluate_through_its_env():
+    from cospec.envs import get_case
+
+    case = get_case("halfcheetah_velocity")
+    agent = train("halfcheetah_velocity", "G(not(v_x > 1.0))", 150, tiny(), progress=False)
+    assert agent.case == "halfcheetah_velocity" and agent.signals == tuple(case.signals)
+    res = agent.evaluate(1, formulas={"true": case.true_formula()}, seed=0, render_every=500)
+    assert res.traces.signals == tuple(case.signals)
+    assert res.traces.traces.shape == (1, case.episode_length + 1, len(case.signals))
+    assert set(res.costs) == {"true"} and res.env_costs.shape == (1,)
+    assert res.frames[0].shape[0] == 3 and res.frames[0].dtype == np.uint8  # t = 0, 500, 1000
+
+
+def test_cli_trains_resumes_and_reports(tmp_path, capsys):
+    import json
+
+    from cospec.cli import main
+
+    out = tmp_path / "run"
+    common = [
+        "train",
+        "halfcheetah_velocity",
+        "--algo",
+        "td3lag",
+        "--formula",
+        "true",
+        "--out",
+        str(out),
+        "--set",
+        "hidden_sizes=(32, 32)",
+        "--set",
+        "start_steps=100",
+        "--set",
+        "learning_starts=100",
+        "--set",
+        "batch_size=32",
+        "--set",
+        "steps_per_epoch=100",
+        "--eval-episodes",
+        "1",
+        "--no-progress",
+    ]
+    assert main(common + ["--steps", "200"]) == 0
+    assert Agent.load(out / "checkpoint.pt").total_steps == 200
+    assert main(common + ["--steps", "300", "--resume"]) == 0
+    summary = json.loads((out / "eval.json").read_text())
+    assert summary["steps"] == 300 and summary["formula"] == "G(not(v_x > 3.2096))"
+    assert "cost_true" in summary["eval"]
+    capsys.readouterr()
+    assert main(["train", "halfcheetah_velocity", "--algo", "td3lag", "--out", str(out)]) == 2
+    assert "--formula is required" in capsys.readouterr().err
+    assert main(common[:5] + ["G(not(v_x > u))", "--out", str(out), "--steps", "5"]) == 2
+    assert "unbound parameters u" in capsys.readouterr().err
