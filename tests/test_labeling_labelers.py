@@ -149,9 +149,7 @@ def test_folder_labeler_round_trip_with_scripted_person(tmp_path):
     person = threading.Thread(target=_person, args=(context.label_dir, answers))
     person.start()
     out = io.StringIO()
-    labels = FolderLabeler(poll_s=0.05, timeout_s=60, output=out, progress=False).label(
-        ts, context
-    )
+    labels = FolderLabeler(poll_s=0.05, timeout_s=60, output=out, progress=False).label(ts, context)
     person.join()
     np.testing.assert_array_equal(labels, [True, False, True, False])
     d = context.label_dir
@@ -200,6 +198,10 @@ def test_plots_for_both_scene_kinds():
     v = np.linspace(0, 4, 50)[:, None]
     timg = Image.open(io.BytesIO(trace_png(v, ["v"], TIME)))
     assert timg.size[0] > timg.size[1]
+    three = Image.open(
+        io.BytesIO(trace_png(np.random.rand(30, 3), ["a", "b", "c"], {"kind": "time"}))
+    )
+    assert three.size[1] > timg.size[1]  # one panel per signal when the scene names none
     with pytest.raises(ConfigError, match="scene.signal"):
         trace_png(v, ["v"], {"kind": "time", "signal": "speed"})
     with pytest.raises(ConfigError, match="scene.kind"):

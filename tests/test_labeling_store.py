@@ -121,6 +121,8 @@ def test_context_label_dir_and_validation(tmp_path):
     assert ctx.label_dir == tmp_path / "to_label" / "iter_003"
     with pytest.raises(ValueError, match="scene"):
         LabelContext(tmp_path, 1, "c", {"kind": "polar"})
+    assert LabelContext(tmp_path, 1, "custom", {}).scene == {"kind": "time"}
+    assert ctx.animation_path(7) == ctx.label_dir / "anim" / "trace_008.gif"
     with pytest.raises(ValueError, match="iteration"):
         LabelContext(tmp_path, -1, "c", SCENE)
     with pytest.raises(ValueError, match="labeller"):

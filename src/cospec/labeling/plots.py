@@ -43,14 +43,15 @@ def xy_columns(signals: Sequence[str], scene: dict) -> tuple[int, int]:
     return cols[0], cols[1]
 
 
-def _time_column(signals: Sequence[str], scene: dict) -> int:
+def _time_columns(signals: Sequence[str], scene: dict) -> list[int]:
+    """The signal named by scene["signal"], or every signal when the scene names none."""
     names = list(signals)
     name = scene.get("signal")
     if name is None:
-        return 0
+        return list(range(len(names)))
     if name not in names:
         raise ConfigError(f"scene.signal {name!r} is not one of the signals {names}")
-    return names.index(name)
+    return [names.index(name)]
 
 
 def _draw_xy(fig, trace: np.ndarray, signals: Sequence[str], scene: dict) -> None:
@@ -136,19 +137,17 @@ def _draw_xy(fig, trace: np.ndarray, signals: Sequence[str], scene: dict) -> Non
 
 
 def _draw_time(fig, trace: np.ndarray, signals: Sequence[str], scene: dict) -> None:
-    ax = fig.add_subplot(1, 1, 1)
-    col = _time_column(signals, scene)
-    v = trace[:, col]
-    t = np.arange(len(v))
-    ax.plot(t, v, color="#2f6fdf", lw=1.6)
-    ax.fill_between(t, v, v.min(), color="#2f6fdf", alpha=0.08)
-    ax.plot(t[0], v[0], "o", ms=7, mfc="white", mec="#1b1f24", mew=1.5, label="start")
-    ax.plot(t[-1], v[-1], "X", ms=9, mfc="#1b1f24", mec="white", label="end")
-    ax.set_xlim(0, max(len(v) - 1, 1))
-    ax.set_xlabel("time step")
-    ax.set_ylabel(signals[col])
-    ax.grid(True, lw=0.4, alpha=0.4)
-    ax.legend(loc="best", fontsize=8, framealpha=0.85)
+    cols = _time_columns(signals, scene)
+    t = np.arange(trace.shape[0])
+    axes = fig.subplots(len(cols), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, col in zip(axes, cols):
+        v = trace[:, col]
+        ax.plot(t, v, color="#2f6fdf", lw=1.6)
+        ax.fill_between(t, v, v.min(), color="#2f6fdf", alpha=0.08)
+        ax.set_xlim(0, max(len(v) - 1, 1))
+        ax.set_ylabel(signals[col])
+        ax.grid(True, lw=0.4, alpha=0.4)
+    axes[-1].set_xlabel("time step")
 
 
 def trace_figure(trace: np.ndarray, signals: Sequence[str], scene: dict, title: str | None = None):
@@ -159,7 +158,11 @@ def trace_figure(trace: np.ndarray, signals: Sequence[str], scene: dict, title: 
     if trace.ndim != 2 or trace.shape[1] != len(signals) or trace.shape[0] == 0:
         raise ValueError(f"trace has shape {trace.shape}; expected (T, {len(signals)}), T >= 1")
     kind = scene.get("kind")
-    fig = Figure(figsize=(6.4, 5.2) if kind == "xy" else (7.2, 4.2), dpi=100)
+    if kind == "xy":
+        size = (6.4, 5.2)
+    else:
+        size = (7.2, 4.2 if len(_time_columns(signals, scene)) == 1 else 1.2 + 1.5 * len(signals))
+    fig = Figure(figsize=size, dpi=100)
     if kind == "xy":
         _draw_xy(fig, trace, signals, scene)
     elif kind == "time":

@@ -50,8 +50,12 @@ class LabelContext:
             raise ValueError(f"iteration must be an integer, got {self.iteration!r}")
         if self.iteration < 0:
             raise ValueError(f"iteration must be >= 0, got {self.iteration}")
-        if not isinstance(self.scene, dict) or self.scene.get("kind") not in ("xy", "time"):
-            raise ValueError("scene must be a dict with kind 'xy' or 'time'")
+        if not isinstance(self.scene, dict):
+            raise ValueError(f"scene must be a dict, got {type(self.scene).__name__}")
+        if not self.scene:  # a case that describes no scene: plot every signal against time
+            object.__setattr__(self, "scene", {"kind": "time"})
+        if self.scene.get("kind") not in ("xy", "time"):
+            raise ValueError(f"scene kind must be 'xy' or 'time', got {self.scene.get('kind')!r}")
         object.__setattr__(self, "labeller", check_labeller(self.labeller))
 
     @property

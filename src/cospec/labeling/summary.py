@@ -27,6 +27,11 @@ def sparkline(values: np.ndarray, width: int = 40) -> str:
     return "".join(_BARS[i] for i in idx)
 
 
+def _f(v: float) -> str:
+    text = f"{v:.2f}"
+    return "0.00" if text == "-0.00" else text
+
+
 def trace_summary(trace: np.ndarray, signals: Sequence[str], scene: dict) -> str:
     """A few lines: length, start/end (xy scenes), and range and shape of every signal."""
     trace = np.asarray(trace, dtype=float)
@@ -36,7 +41,7 @@ def trace_summary(trace: np.ndarray, signals: Sequence[str], scene: dict) -> str
         xy = trace[:, [ix, iy]]
         dist = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(xy) > 1 else 0.0
         lines[0] += (
-            f" · start ({xy[0, 0]:.2f}, {xy[0, 1]:.2f}) · end ({xy[-1, 0]:.2f}, {xy[-1, 1]:.2f})"
+            f" · start ({_f(xy[0, 0])}, {_f(xy[0, 1])}) · end ({_f(xy[-1, 0])}, {_f(xy[-1, 1])})"
             f" · path length {dist:.2f}"
         )
     width = max(len(s) for s in signals)

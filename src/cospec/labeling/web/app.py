@@ -8,6 +8,7 @@ package once, at start. Errors are JSON ``{"error": "..."}`` with a 4xx status, 
 from __future__ import annotations
 
 import html
+import ipaddress
 import json
 import logging
 import secrets
@@ -30,7 +31,7 @@ from cospec.labeling.store import (
     find_batches,
 )
 
-__all__ = ["create_app", "LOOPBACK_HOSTS", "TOKEN_HEADER", "TOKEN_COOKIE"]
+__all__ = ["create_app", "is_loopback", "LOOPBACK_HOSTS", "TOKEN_HEADER", "TOKEN_COOKIE"]
 
 log = logging.getLogger("cospec.labeling.web")
 
@@ -52,6 +53,16 @@ class ApiError(Exception):
 
 def _asset(name: str) -> str:
     return resources.files("cospec.labeling").joinpath(name).read_text(encoding="utf-8")
+
+
+def is_loopback(host: str) -> bool:
+    """True for 127.0.0.0/8, ::1 and "localhost"."""
+    if host in LOOPBACK_HOSTS:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def _host_name(host_header: str) -> str:
@@ -162,7 +173,7 @@ def create_app(
     async def guard(request: Request, call_next):
         if check_host:
             host = _host_name(request.headers.get("host", ""))
-            if host not in LOOPBACK_HOSTS:
+            if not is_loopback(host):
                 return JSONResponse(
                     {"error": "this server answers only requests addressed to 127.0.0.1"},
                     status_code=403,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ipaddress
 import secrets
 import socket
 import threading
@@ -10,21 +9,11 @@ import time
 from pathlib import Path
 
 from cospec.errors import ConfigError
-from cospec.labeling.web.app import LOOPBACK_HOSTS, create_app
+from cospec.labeling.web.app import create_app, is_loopback
 
 __all__ = ["LabelServer", "is_loopback", "DEFAULT_PORT"]
 
 DEFAULT_PORT = 8765
-
-
-def is_loopback(host: str) -> bool:
-    """True for 127.0.0.0/8, ::1 and "localhost"."""
-    if host in LOOPBACK_HOSTS:
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 class LabelServer:
