@@ -1,0 +1,141 @@
+"""``cospec run``: Algorithm 1 with its baselines, resumable."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from cospec.errors import ConfigError
+
+LABELERS = ("oracle", "terminal", "folder", "web")
+
+
+def add_labeler_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--labeler", choices=LABELERS, default=None,
+                   help="who labels the rollouts (default: oracle, the true STL)")  # fmt: skip
+    p.add_argument("--host", default=None, help="web labeler: address to listen on")
+    p.add_argument("--port", type=int, default=None, help="web labeler: port")
+    p.add_argument("--token", default=None, help="web labeler: access token (beyond loopback)")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run",
+        help="learn a safe policy and the specification's parameters together",
+        description="Run Algorithm 1 of the paper on a case: fit the pSTL template to the "
+        "labelled traces, train TD3-Lagrangian under it, label its rollouts, repeat until "
+        "alpha >= delta; then train the two baselines and write summary.json and a report.",
+    )
+    p.add_argument("case", nargs="?", help="circle, goal, halfcheetah_velocity, or a case .yaml")
+    p.add_argument("--preset", choices=("quick", "paper"), default="quick",
+                   help="quick: CPU-sized budgets; paper: the paper's hyper-parameters")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0)
+    add_labeler_options(p)
+    p.add_argument("--out", type=Path, default=None, help="run directory (default runs/CASE-...)")
+    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                   help="continue the run in DIR from its last completed step")  # fmt: skip
+    p.add_argument("--baselines", action=argparse.BooleanOptionalAction, default=True,
+                   help="also train baseline 1 (TD3) and baseline 2 (TD3Lag, true STL)")  # fmt: skip
+    p.add_argument("--warm-start", action=argparse.BooleanOptionalAction, default=True,
+                   help="carry networks and relabelled replay buffer across iterations "
+                   "(--no-warm-start retrains from scratch each iteration, as the paper)")  # fmt: skip
+    p.add_argument("--max-iterations", type=int, default=None)
+    p.add_argument("--first-steps", type=int, default=None,
+                   help="training steps of iteration 1 (and of each iteration without warm start)")  # fmt: skip
+    p.add_argument("--later-steps", type=int, default=None,
+                   help="training steps of each later iteration with warm start")  # fmt: skip
+    p.add_argument("--rollouts", type=int, default=None, help="rollouts labelled per iteration")
+    p.add_argument("--eval-episodes", type=int, default=None,
+                   help="final rollouts per method for return, cost and safe fraction")  # fmt: skip
+    p.add_argument("--initial-traces", default=None,
+                   help="a labelled trace set (.npz) to start from instead of generated traces")  # fmt: skip
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run_command)
+
+
+def build_labeler(args: argparse.Namespace, settings):
+    """The labeller the options ask for (None: the run builds its default)."""
+    if (args.labeler or settings.labeler) != "web":
+        return None
+    from cospec.labeling import make_labeler
+
+    return make_labeler("web", host=args.host, port=args.port, token=args.token)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    from cospec.envs import get_case
+    from cospec.loop import LoopSettings, run, settings_for
+
+    if args.resume is not None:
+        out = args.resume
+        settings = LoopSettings.from_dict(_stored(out))
+        if args.labeler:
+            settings.labeler = args.labeler  # who labels may change between sessions
+        labeler = build_labeler(args, settings)
+        summary = run(settings, out, resume=True, labeler=labeler, progress=not args.quiet)
+    else:
+        if not args.case:
+            raise ConfigError(
+                "give a CASE (circle, goal, halfcheetah_velocity or a .yaml), or --resume DIR"
+            )
+        case = get_case(args.case)
+        settings = settings_for(
+            case,
+            args.preset,
+            case_ref=args.case,
+            seed=args.seed,
+            labeler=args.labeler,
+            baselines=args.baselines,
+            warm_start=args.warm_start,
+            max_iterations=args.max_iterations,
+            first_steps=args.first_steps,
+            later_steps=args.later_steps,
+            rollouts=args.rollouts,
+            eval_episodes=args.eval_episodes,
+            initial_traces=args.initial_traces,
+        )
+        out = (
+            args.out
+            or Path("runs")
+            / f"{case.name}-{args.preset}-s{args.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+        )
+        labeler = build_labeler(args, settings)
+        summary = run(settings, out, labeler=labeler, progress=not args.quiet)
+    print_result(summary, Path(out))
+    return 0
+
+
+def _stored(out: Path) -> dict:
+    from cospec.loop.rundir import RunDir, read_json
+
+    path = RunDir(out).settings
+    if not path.exists():
+        raise ConfigError(f"--resume: {out} holds no run (no settings.json)")
+    return read_json(path)
+
+
+def print_result(summary: dict, out: Path) -> None:
+    """The learned formula beside the true one, and where the results are."""
+    from cospec.stl import parse
+
+    learned = parse(summary["learned_formula"], summary["signals"]).to_text(digits=4)
+    print()
+    print(f"learned: {learned}")
+    if summary.get("true_formula"):
+        print(f"true:    {summary['true_formula']}")
+    err = summary.get("parameter_error")
+    if err:
+        print(f"parameter error: mean {err['mean_abs']:.4f}, max {err['max_abs']:.4f}")
+    print(
+        f"alpha per iteration: {', '.join(f'{a:.2f}' for a in summary['alpha_per_iteration'])} "
+        f"(delta {summary['delta']:.2f}); {summary['labels_used']} labels; "
+        f"{summary['env_steps_total']:,} env steps"
+    )
+    for name, m in summary["methods"].items():
+        sf = "n/a" if m["safe_fraction"] is None else f"{100 * m['safe_fraction']:.0f}%"
+        cost = "n/a" if m["episode_cost"] is None else f"{m['episode_cost']:.2f}"
+        print(f"  {name:<24} return {m['episode_return']:9.1f}  cost {cost:>7}  safe {sf:>4}")
+    if summary.get("note"):
+        print(f"note: {summary['note']}")
+    print(f"results: {out / 'summary.json'}, report: {out / 'report'}")

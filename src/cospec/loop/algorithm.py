@@ -1,0 +1,427 @@
+"""Algorithm 1 of the paper: fit the template, train under it, roll out, label, repeat.
+
+Every step leaves its result in the run directory before the next begins (see
+:mod:`cospec.loop.rundir`), so ``run(..., resume=True)`` continues an interrupted run from its
+last completed step; labels already given are read back, never asked for again.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cospec.errors import ConfigError
+from cospec.loop.rundir import RunDir, read_json, write_json
+from cospec.loop.settings import LoopSettings
+from cospec.traces import TraceSet
+
+# Seeds of each step are derived from the run seed so that no two steps share a stream.
+FIT_SEED = 1_000
+ROLLOUT_SEED = 2_000_003
+FINAL_SEED = 3_000_017
+CHECKPOINT_EVERY = 10_000
+
+
+def _fmt_time(seconds: float) -> str:
+    m, s = divmod(int(seconds), 60)
+    h, m = divmod(m, 60)
+    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
+
+
+def _with_iteration(ts: TraceSet, k: int, **extra: Any) -> TraceSet:
+    prov = [{**p, "iteration": k, **extra} for p in ts.provenance]
+    return TraceSet(ts.signals, ts.traces, ts.labels, ts.lengths, prov)
+
+
+class Run:
+    """One run of the outer loop over a run directory."""
+
+    def __init__(
+        self,
+        settings: LoopSettings,
+        out_dir: str | Path,
+        *,
+        labeler: Any = None,
+        progress: bool = True,
+        log: Callable[[str], None] = print,
+    ):
+        from cospec.envs import get_case
+        from cospec.rl import preset
+
+        self.settings = settings
+        self.rd = RunDir(out_dir)
+        self.case = get_case(settings.case)
+        self.template = self.case.template_formula()
+        self.true_formula = self.case.true_formula() if self.case.has_truth else None
+        cfg = preset(settings.preset, self.case)
+        if settings.rl_overrides:
+            import dataclasses
+
+            try:
+                cfg = dataclasses.replace(cfg, **settings.rl_overrides)
+            except TypeError as exc:
+                raise ConfigError(f"rl_overrides: {exc}") from None
+        self.rl_config = cfg
+        self.progress = progress
+        self.log = log
+        self._labeler = labeler
+        self.t_start = time.perf_counter()
+        self.previous_wall_s = 0.0  # time spent by earlier sessions of a resumed run
+
+    # ------------------------------------------------------------------ setup
+
+    @property
+    def labeler(self):
+        if self._labeler is None:
+            from cospec.labeling import make_labeler
+
+            name = self.settings.labeler
+            options = {"formula": self.true_formula} if name == "oracle" else {}
+            if name == "oracle" and self.true_formula is None:
+                raise ConfigError(
+                    f"labeler 'oracle' needs a true formula, and case {self.case.name!r} has none"
+                )
+            self._labeler = make_labeler(name, **options)
+        return self._labeler
+
+    def prepare(self, resume: bool) -> None:
+        """Create the run directory, or check that it holds this run when resuming."""
+        root = self.rd.root
+        if resume:
+            if not self.rd.settings.exists():
+                raise ConfigError(f"--resume: {root} holds no run (no settings.json)")
+            return
+        if root.exists() and any(root.iterdir()):
+            raise ConfigError(
+                f"output directory {root} is not empty; pass --resume {root} to continue it, "
+                "or choose another --out"
+            )
+        root.mkdir(parents=True, exist_ok=True)
+        write_json(self.rd.settings, self.settings.to_dict())
+
+    def initial_data(self) -> TraceSet:
+        path = self.rd.initial
+        if path.exists():
+            return TraceSet.load(path)
+        s = self.settings
+        if s.initial_traces:
+            data = TraceSet.load(s.initial_traces)
+            if data.n_labelled < len(data):
+                raise ConfigError(
+                    f"initial_traces {s.initial_traces}: {len(data) - data.n_labelled} trace(s) "
+                    "carry no label; label them first"
+                )
+        else:
+            from cospec.envs import initial_traces
+
+            self.log(
+                f"making the initial data: {s.n_initial_safe} safe + {s.n_initial_unsafe} unsafe "
+                f"traces of {self.case.name} (labelled by the oracle)"
+            )
+            data = initial_traces(
+                self.case, n_safe=s.n_initial_safe, n_unsafe=s.n_initial_unsafe, seed=s.seed
+            )
+        data.save(path)
+        return data
+
+    # ------------------------------------------------------------------ one iteration
+
+    def fit(self, k: int, dataset: TraceSet):
+        from cospec.mining import FitResult, fit
+
+        path = self.rd.iteration(k) / "fit.json"
+        if path.exists():
+            return FitResult.load(path)
+        s = self.settings
+        result = fit(
+            self.template,
+            dataset,
+            self.case.bounds,
+            budget=s.fit_budget,
+            n_init=s.fit_n_init,
+            seed=s.seed * FIT_SEED + k,
+            progress=self.progress,
+        )
+        result.save(path)
+        return result
+
+    def train_agent(self, out: Path, formula, steps_from_base: int, base_agent_path: Path | None):
+        """Train (or finish training) an agent into ``out``; resumable from its checkpoint.
+
+        ``base_agent_path``: the agent to continue (warm start), or None to start afresh.
+        """
+        from cospec.rl import Agent, train
+        from cospec.rl.train import CHECKPOINT_NAME
+
+        agent_path = out / "agent.pt"
+        if agent_path.exists():
+            return Agent.load(agent_path)
+        base = Agent.load(base_agent_path) if base_agent_path is not None else None
+        target = (base.total_steps if base is not None else 0) + steps_from_base
+        ckpt = out / "train" / CHECKPOINT_NAME
+        agent = base
+        if ckpt.exists():
+            agent = Agent.load(ckpt)  # an interrupted training: continue where it stopped
+        done = agent.total_steps if agent is not None else 0
+        remaining = max(0, target - done)
+        agent = train(
+            self.case,
+            formula,
+            remaining,
+            self.rl_config if agent is None else None,
+            agent=agent,
+            seed=self.settings.seed,
+            out_dir=out / "train",
+            true_formula=self.true_formula,
+            progress=self.progress,
+            checkpoint_every=CHECKPOINT_EVERY,
+        )
+        agent.save(agent_path)
+        return agent
+
+    def rollouts(self, k: int, agent, formula) -> tuple[TraceSet, dict[str, Any]]:
+        it = self.rd.iteration(k)
+        path, info_path = it / "rollouts.npz", it / "rollouts_eval.json"
+        if path.exists() and info_path.exists():
+            return TraceSet.load(path), read_json(info_path)
+        formulas = {"learned": formula}
+        if self.true_formula is not None:
+            formulas["true"] = self.true_formula
+        res = agent.evaluate(
+            self.settings.rollouts,
+            formulas=formulas,
+            seed=self.settings.seed * ROLLOUT_SEED + 1_000 * k,
+        )
+        traces = _with_iteration(res.traces, k, policy="ours")
+        info = {
+            "returns": res.returns.tolist(),
+            "costs": {name: c.tolist() for name, c in res.costs.items()},
+            "env_costs": res.env_costs.tolist(),
+            "seeds": list(res.seeds),
+            **{f"mean_{key}": value for key, value in res.summary().items()},
+        }
+        traces.save(path)
+        write_json(info_path, info)
+        return traces, info
+
+    def label(self, k: int, rollouts: TraceSet) -> TraceSet:
+        from cospec.labeling import LabelContext
+
+        path = self.rd.iteration(k) / "labelled.npz"
+        if path.exists():
+            return TraceSet.load(path)
+        ctx = LabelContext(
+            run_dir=self.rd.root, iteration=k, case_name=self.case.name, scene=dict(self.case.scene)
+        )
+        labeler = self.labeler
+        labels = np.asarray(labeler.label(rollouts, ctx), dtype=bool)
+        labelled = rollouts.with_labels(labels, labeler=getattr(labeler, "name", "labeller"))
+        labelled.save(path)
+        return labelled
+
+    # ------------------------------------------------------------------ the loop
+
+    def iterate(self) -> tuple[list[dict[str, Any]], TraceSet]:
+        """Outer iterations until alpha >= delta or max_iterations; returns records, data."""
+        s = self.settings
+        initial = self.initial_data()
+        dataset = initial
+        alpha = initial.safe_fraction
+        records = self.rd.records()
+        self.previous_wall_s = sum(r["wall_time_s"] for r in records)
+        for rec in records:
+            dataset = dataset.append(
+                TraceSet.load(self.rd.iteration(rec["iteration"]) / "labelled.npz")
+            )
+            alpha = rec["alpha"]
+        if records:
+            self.log(f"resuming after iteration {records[-1]['iteration']} (alpha {alpha:.2f})")
+        else:
+            self.log(
+                f"initial data: {initial.n_safe} safe / {initial.n_unsafe} unsafe, "
+                f"alpha {alpha:.2f}; delta {s.delta:.2f}"
+            )
+        k = len(records)
+        while alpha < s.delta and k < s.max_iterations:
+            k += 1
+            t0 = time.perf_counter()
+            it = self.rd.iteration(k)
+            fit = self.fit(k, dataset)
+            formula = fit.formula
+            self.log(f"iter {k}: fitted {formula.to_text(digits=4)} (mcr {fit.mcr:.3f})")
+            warm = s.warm_start and k > 1
+            agent = self.train_agent(
+                it,
+                formula,
+                s.later_steps if warm else s.first_steps,
+                self.rd.iteration(k - 1) / "agent.pt" if warm else None,
+            )
+            rollouts, info = self.rollouts(k, agent, formula)
+            labelled = self.label(k, rollouts)
+            dataset = dataset.append(labelled)
+            alpha = labelled.safe_fraction
+            base_steps = records[-1]["agent_steps"] if warm else 0
+            train_steps = agent.total_steps - base_steps
+            steps_so_far = sum(r["train_steps"] for r in records) + train_steps
+            record = {
+                "iteration": k,
+                "alpha": float(alpha),
+                "n_safe": int(labelled.n_safe),
+                "n_rollouts": len(labelled),
+                "mean_return": float(info["mean_return"]),
+                "mean_cost_learned": float(info.get("mean_cost_learned", np.nan)),
+                "mean_cost_true": float(info["mean_cost_true"])
+                if "mean_cost_true" in info
+                else None,
+                "labels_used": int(dataset.n_labelled),
+                "train_steps": int(train_steps),
+                "agent_steps": int(agent.total_steps),
+                "env_steps_total": int(steps_so_far),
+                "fit_mcr": float(fit.mcr),
+                "fit_wall_time_s": float(fit.wall_time_s),
+                "formula": str(formula),
+                "params": dict(fit.params),
+                "wall_time_s": time.perf_counter() - t0,
+            }
+            write_json(it / "record.json", record)
+            records.append(record)
+            self.rd.write_iterations_csv(records)
+            self.log(
+                f"iter {k}: alpha {alpha:.2f} ({labelled.n_safe}/{len(labelled)} safe), "
+                f"return {record['mean_return']:.1f}, labels {record['labels_used']}, "
+                f"env steps {record['env_steps_total']:,}, "
+                f"elapsed {_fmt_time(time.perf_counter() - self.t_start)}"
+            )
+        return records, dataset
+
+    # ------------------------------------------------------------------ after the loop
+
+    def baselines(self, budget: int) -> dict[str, Any]:
+        """Baseline 1 (TD3, no cost) and 2 (TD3Lag, true formula) with ``budget`` steps each."""
+        out: dict[str, Any] = {}
+        if not self.settings.baselines:
+            return out
+        kinds = [("unconstrained", None)]
+        if self.true_formula is not None:
+            kinds.append(("true_stl", self.true_formula))
+        else:
+            self.log("baseline 2 skipped: the case has no true formula")
+        for kind, formula in kinds:
+            self.log(f"baseline {kind}: {budget:,} env steps, seed {self.settings.seed}")
+            out[kind] = self.train_agent(self.rd.baseline(kind), formula, budget, None)
+        return out
+
+    def final_evaluation(self, method: str, agent, learned) -> dict[str, Any]:
+        """Rollouts of a final policy: return, cost under the true formula, safe fraction."""
+        path = self.rd.final / f"{method}.npz"
+        info_path = self.rd.final / f"{method}.json"
+        if path.exists() and info_path.exists():
+            return read_json(info_path)
+        formulas = {"learned": learned}
+        if self.true_formula is not None:
+            formulas["true"] = self.true_formula
+        res = agent.evaluate(
+            self.settings.eval_episodes, formulas=formulas, seed=self.settings.seed + FINAL_SEED
+        )
+        traces = _with_iteration(res.traces, 0, policy=method)
+        info: dict[str, Any] = {
+            "method": method,
+            "episode_return": float(np.mean(res.returns)),
+            "episode_return_std": float(np.std(res.returns)),
+            "episode_cost_learned": float(np.mean(res.costs["learned"])),
+            "episodes": len(res.returns),
+            "train_steps": int(agent.total_steps),
+        }
+        if self.true_formula is not None:
+            from cospec.envs import oracle_labels
+
+            labels = oracle_labels(self.case, traces)
+            traces = traces.with_labels(labels, labeler="oracle")
+            info["episode_cost"] = float(np.mean(res.costs["true"]))
+            info["safe_fraction"] = float(np.mean(labels))
+        else:
+            info["episode_cost"] = None
+            info["safe_fraction"] = None
+        traces.save(path)
+        write_json(info_path, info)
+        return info
+
+    def held_out_mcr(self, learned) -> dict[str, Any]:
+        """Balanced MCR of the learned and the true formula on the final rollouts of every
+        method (labelled by the oracle; never used for fitting)."""
+        from cospec.mining import balanced_mcr
+
+        sets = [TraceSet.load(p) for p in sorted(self.rd.final.glob("*.npz"))]
+        held = TraceSet.concat(sets).labelled if sets else None
+        if self.true_formula is None or held is None or len(held) == 0:
+            return {"mcr_learned": None, "mcr_true": None, "held_out": None}
+        return {
+            "mcr_learned": float(balanced_mcr(learned, held)),
+            "mcr_true": float(balanced_mcr(self.true_formula, held)),
+            "held_out": {"traces": len(held), "safe": held.n_safe, "unsafe": held.n_unsafe},
+        }
+
+
+def run(
+    settings: LoopSettings | None,
+    out_dir: str | Path,
+    *,
+    resume: bool = False,
+    labeler: Any = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run (or resume) Algorithm 1 and its baselines in ``out_dir``; returns the summary."""
+    from cospec.loop.summary import build_summary
+
+    rd = RunDir(out_dir)
+    if resume:
+        if not rd.settings.exists():
+            raise ConfigError(f"--resume: {rd.root} holds no run (no settings.json)")
+        stored = LoopSettings.from_dict(read_json(rd.settings))
+        if settings is not None and settings.labeler != stored.labeler:
+            stored.labeler = settings.labeler  # who labels may change between sessions
+        settings = stored
+    elif settings is None:
+        raise ConfigError("settings are required for a new run")
+    r = Run(settings, out_dir, labeler=labeler, progress=progress, log=log)
+    r.prepare(resume)
+    records, dataset = r.iterate()
+    if not records:
+        raise ConfigError(
+            f"the initial data is already {dataset.safe_fraction:.0%} safe (delta "
+            f"{settings.delta:.0%}): nothing to learn; use more unsafe initial traces"
+        )
+    last = records[-1]
+    converged = last["alpha"] >= settings.delta
+    reason = (
+        f"converged: alpha {last['alpha']:.2f} >= delta {settings.delta:.2f} "
+        f"after {len(records)} iteration(s)"
+        if converged
+        else f"stopped at max_iterations={settings.max_iterations} with alpha "
+        f"{last['alpha']:.2f} < delta {settings.delta:.2f}"
+    )
+    log(reason)
+    from cospec.mining import FitResult
+    from cospec.rl import Agent
+
+    k = last["iteration"]
+    learned = FitResult.load(rd.iteration(k) / "fit.json").formula
+    ours = Agent.load(rd.iteration(k) / "agent.pt")
+    evals = {"ours": r.final_evaluation("ours", ours, learned)}
+    for kind, agent in r.baselines(int(ours.total_steps)).items():
+        evals[f"baseline_{kind}"] = r.final_evaluation(f"baseline_{kind}", agent, learned)
+    mcr = r.held_out_mcr(learned)
+    summary = build_summary(r, records, evals, mcr, converged, reason, dataset)
+    write_json(rd.summary, summary)
+    try:
+        from cospec.report import write_report
+
+        write_report(rd.root)
+    except Exception as exc:  # the results are saved; a figure failing must not lose them
+        log(f"warning: the report could not be written: {exc}")
+    return summary

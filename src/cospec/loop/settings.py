@@ -1,0 +1,107 @@
+"""Settings of one concurrent-learning run (the outer loop), and the named presets."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from cospec.errors import ConfigError
+
+PRESETS = ("quick", "paper")
+
+# Training steps per outer iteration for the CPU preset: iteration 1 trains from scratch, later
+# iterations continue the same agent (warm start). Sized from MEASUREMENTS.md: plain TD3 leaves
+# the safe set after ~25k steps (half cheetah) / ~20k (circle), so the first run is long enough
+# that the task is not trivially safe.
+QUICK_STEPS = {
+    "halfcheetah_velocity": (40_000, 15_000),
+    "circle": (50_000, 20_000),
+    "goal": (60_000, 20_000),
+}
+QUICK_DEFAULT_STEPS = (50_000, 20_000)
+
+
+@dataclass
+class LoopSettings:
+    """Everything that shapes one run of Algorithm 1; one line of documentation per field."""
+
+    case: str  # case name (circle, goal, halfcheetah_velocity) or a path to a case YAML file
+    preset: str = "quick"  # rl and loop preset: quick (CPU minutes) | paper (the paper's table)
+    seed: int = 0  # seed of initial data, fits, training and rollouts
+    labeler: str = "oracle"  # who labels rollouts: oracle | terminal | folder | web
+    max_iterations: int = 8  # stop after this many outer iterations even if alpha < delta
+    warm_start: bool = True  # keep networks and relabelled replay buffer across iterations
+    baselines: bool = True  # also train baseline 1 (TD3) and baseline 2 (TD3Lag, true STL)
+    first_steps: int = 50_000  # env steps of iteration 1 (of every iteration without warm start)
+    later_steps: int = 20_000  # env steps of iterations 2, 3, ... with warm start
+    rollouts: int = 50  # n_R: rollouts labelled per iteration
+    delta: float = 0.9  # stop once the safe fraction alpha of the rollouts reaches this
+    n_initial_safe: int = 10  # safe traces in the initial data set
+    n_initial_unsafe: int = 10  # unsafe traces in the initial data set
+    initial_traces: str | None = None  # a labelled TraceSet (.npz) to start from instead
+    fit_budget: int = 100  # objective evaluations of each upper-level fit
+    fit_n_init: int = 50  # of which initial Sobol points
+    eval_episodes: int = 50  # final rollouts per method for return, cost and safe fraction
+    rl_overrides: dict[str, Any] = field(default_factory=dict)  # TD3Config fields to change
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first bad field."""
+        if self.preset not in PRESETS:
+            raise ConfigError(f"preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
+        for name in ("max_iterations", "first_steps", "rollouts", "fit_budget", "fit_n_init",
+                     "eval_episodes"):  # fmt: skip
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ConfigError(f"{name} must be a positive integer, got {value!r}")
+        if not isinstance(self.later_steps, int) or self.later_steps < 0:
+            raise ConfigError(
+                f"later_steps must be a non-negative integer, got {self.later_steps!r}"
+            )
+        if not 0.0 < self.delta <= 1.0:
+            raise ConfigError(f"delta must be in (0, 1], got {self.delta!r}")
+        if self.fit_n_init > self.fit_budget:
+            raise ConfigError(
+                f"fit_n_init ({self.fit_n_init}) must not exceed fit_budget ({self.fit_budget})"
+            )
+        for name in ("n_initial_safe", "n_initial_unsafe"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be a non-negative integer")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> LoopSettings:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"unknown run setting(s): {', '.join(unknown)}")
+        return cls(**data)
+
+
+def settings_for(case: Any, preset: str = "quick", **overrides: Any) -> LoopSettings:
+    """Settings of ``case`` under a preset; ``overrides`` (None values ignored) win."""
+    if preset not in PRESETS:
+        raise ConfigError(f"preset must be one of {', '.join(PRESETS)}, got {preset!r}")
+    if preset == "paper":
+        first = later = int(case.total_steps)
+    else:
+        first, later = QUICK_STEPS.get(case.name, QUICK_DEFAULT_STEPS)
+    base: dict[str, Any] = {
+        "case": overrides.pop("case_ref", None) or case.name,
+        "preset": preset,
+        "first_steps": first,
+        "later_steps": later,
+        "rollouts": int(case.rollouts_per_iteration),
+        "delta": float(case.delta),
+        "fit_budget": int(case.fit_budget),
+        "fit_n_init": int(case.fit_n_init),
+        "max_iterations": 20 if preset == "paper" else 8,
+        "eval_episodes": int(case.rollouts_per_iteration),
+    }
+    base.update({k: v for k, v in overrides.items() if v is not None})
+    return LoopSettings(**base)

@@ -1,0 +1,70 @@
+"""``summary.json``: the results of one run (schema in docs/run-directory.md)."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+SCHEMA_VERSION = 1
+METHOD_KEYS = ("episode_return", "episode_cost", "safe_fraction")
+
+
+def build_summary(run, records, evals, mcr, converged, reason, dataset) -> dict[str, Any]:
+    """Gather a finished run's numbers into one JSON-ready dict."""
+    from cospec.mining import parameter_error
+
+    s, case = run.settings, run.case
+    last = records[-1]
+    learned_params = dict(last["params"])
+    true_params = dict(case.true_params) if case.true_params else None
+    error = None
+    if true_params and set(true_params) == set(learned_params):
+        kind = "hazards" if case.name == "goal" else "plain"
+        error = parameter_error(kind, learned_params, true_params)
+    methods = {}
+    for name in ("ours", "baseline_unconstrained", "baseline_true_stl"):
+        if name in evals:
+            methods[name] = {k: evals[name].get(k) for k in METHOD_KEYS}
+            methods[name]["episode_return_std"] = evals[name].get("episode_return_std")
+            methods[name]["train_steps"] = evals[name].get("train_steps")
+    b1 = evals.get("baseline_unconstrained")
+    baseline1_safe = None
+    note = None
+    if b1 is not None and b1.get("safe_fraction") is not None:
+        baseline1_safe = b1["safe_fraction"] >= s.delta
+        if baseline1_safe:
+            note = (
+                f"baseline 1 (plain TD3) was itself safe ({b1['safe_fraction']:.0%} of rollouts): "
+                "the task was trivially safe at this budget, so alpha >= delta means little"
+            )
+    wall = run.previous_wall_s + (time.perf_counter() - run.t_start)
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "case": case.name,
+        "preset": s.preset,
+        "seed": s.seed,
+        "warm_start": s.warm_start,
+        "labeler": s.labeler,
+        "delta": s.delta,
+        "converged": bool(converged),
+        "stop_reason": reason,
+        "iterations": len(records),
+        "alpha_per_iteration": [r["alpha"] for r in records],
+        "return_per_iteration": [r["mean_return"] for r in records],
+        "labels_used": int(dataset.n_labelled),
+        "env_steps_total": int(sum(r["train_steps"] for r in records)),
+        "env_steps_final_policy": int(last["agent_steps"]),
+        "wall_time_s": float(wall),
+        "learned_params": learned_params,
+        "true_params": true_params,
+        "signals": list(case.signals),
+        "learned_formula": last["formula"],
+        "true_formula": str(run.true_formula) if run.true_formula is not None else None,
+        "parameter_error": error,
+        "mcr_learned": mcr["mcr_learned"],
+        "mcr_true": mcr["mcr_true"],
+        "held_out": mcr["held_out"],
+        "methods": methods,
+        "baseline_unconstrained_safe": baseline1_safe,
+        "note": note,
+    }

@@ -1,0 +1,119 @@
+"""The paper's figures for one run: BO learning curves, policy learning curves, safe traces."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from cospec.report.data import METHOD_LABELS, fits, summary, training_curves  # noqa: E402
+
+COLORS = {"ours": "#1f77b4", "baseline_unconstrained": "#d62728", "baseline_true_stl": "#2ca02c"}
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def bo_curves(run_dir: Path, out: Path) -> Path:
+    """Best balanced misclassification rate so far against evaluations, one line per iteration."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    items = fits(run_dir)
+    cmap = plt.get_cmap("viridis", max(len(items), 2))
+    for i, fit in enumerate(items):
+        curve = fit["best_so_far"]
+        ax.plot(range(1, len(curve) + 1), curve, color=cmap(i), label=f"iteration {i + 1}")
+        if fit.get("n_init"):
+            ax.axvline(fit["n_init"], color="0.8", lw=0.8, ls=":")
+    ax.set_xlabel("objective evaluations (dotted: end of the initial design)")
+    ax.set_ylabel("best balanced MCR so far")
+    ax.set_title("Upper level: BO learning curve per outer iteration")
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=8, ncol=2)
+    return _save(fig, out / "bo_learning_curves.png")
+
+
+def policy_curves(run_dir: Path, out: Path) -> Path:
+    """Episode return and true-constraint cost against env steps, ours and the baselines."""
+    curves = training_curves(run_dir)
+    fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(11, 4))
+    for method, rows in curves.items():
+        rows = [r for r in rows if r.get("return") is not None]
+        if not rows:
+            continue
+        x = [r["x"] for r in rows]
+        label = METHOD_LABELS.get(method, method)
+        ax_r.plot(x, [r["return"] for r in rows], color=COLORS.get(method), label=label)
+        cost = [r.get("true_cost") for r in rows]
+        if any(c is not None for c in cost):
+            ax_c.plot(x, cost, color=COLORS.get(method), label=label)
+    if curves["ours"]:
+        starts = {}
+        for r in curves["ours"]:
+            starts.setdefault(r["iteration"], r["x"])
+        for k, x0 in starts.items():
+            if k > 1:
+                for ax in (ax_r, ax_c):
+                    ax.axvline(x0, color="0.85", lw=0.8, ls="--")
+    ax_r.set_title("Return per episode")
+    ax_c.set_title("Cost per episode (steps violating the true STL)")
+    for ax in (ax_r, ax_c):
+        ax.set_xlabel("env steps of that method (dashed: a new outer iteration of ours)")
+        ax.legend(fontsize=8)
+    return _save(fig, out / "policy_learning_curves.png")
+
+
+def safe_bars(run_dir: Path, out: Path) -> Path:
+    """Percentage of safe traces among the final rollouts of each method."""
+    s = summary(run_dir)
+    names = [m for m in METHOD_LABELS if m in s["methods"]]
+    values = [100 * (s["methods"][m]["safe_fraction"] or 0.0) for m in names]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    bars = ax.bar([METHOD_LABELS[m] for m in names], values, color=[COLORS[m] for m in names])
+    for bar, v in zip(bars, values):
+        ax.text(bar.get_x() + bar.get_width() / 2, v + 1, f"{v:.0f}%", ha="center")
+    ax.axhline(100 * s["delta"], color="0.4", ls="--", lw=1, label=f"delta = {s['delta']:.0%}")
+    ax.set_ylim(0, 110)
+    ax.set_ylabel("safe rollouts (%)")
+    ax.set_title(f"{s['case']}: safe traces of the final policies")
+    ax.legend(fontsize=8)
+    plt.setp(ax.get_xticklabels(), fontsize=8)
+    return _save(fig, out / "safe_traces.png")
+
+
+def alpha_curve(run_dir: Path, out: Path) -> Path:
+    """alpha and mean return of the rollouts per outer iteration."""
+    s = summary(run_dir)
+    k = list(range(1, len(s["alpha_per_iteration"]) + 1))
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(k, s["alpha_per_iteration"], "o-", color=COLORS["ours"], label="alpha (safe fraction)")
+    ax.axhline(s["delta"], color="0.4", ls="--", lw=1, label="delta")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_xlabel("outer iteration")
+    ax.set_ylabel("alpha")
+    ax2 = ax.twinx()
+    ax2.plot(k, s["return_per_iteration"], "s:", color="#ff7f0e", label="mean return")
+    ax2.set_ylabel("mean return of the rollouts")
+    lines = ax.get_legend_handles_labels()
+    lines2 = ax2.get_legend_handles_labels()
+    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="lower right")
+    ax.set_title("Outer loop: safe fraction and return per iteration")
+    return _save(fig, out / "alpha_per_iteration.png")
+
+
+def write_figures(run_dir) -> list[Path]:
+    run_dir = Path(run_dir)
+    out = run_dir / "report"
+    return [
+        bo_curves(run_dir, out),
+        policy_curves(run_dir, out),
+        safe_bars(run_dir, out),
+        alpha_curve(run_dir, out),
+    ]
