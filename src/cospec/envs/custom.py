@@ -134,6 +134,29 @@ def _number_map(value: Any, source: str, key: str) -> dict[str, float]:
     return out
 
 
+def _number(value: Any, source: str, key: str) -> float:
+    """A number; YAML 1.1 reads ``1e6`` (no dot) as a string, so numeric strings count too."""
+    if isinstance(value, bool):
+        raise ConfigError(f"{_where(source, key)}: expected a number, got {value!r}")
+    if isinstance(value, int | float):
+        return float(value)
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    raise ConfigError(f"{_where(source, key)}: expected a number, got {value!r}")
+
+
+def _integer(value: Any, source: str, key: str) -> int:
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    number = _number(value, source, key)
+    if not number.is_integer():
+        raise ConfigError(f"{_where(source, key)}: expected an integer, got {value!r}")
+    return int(number)
+
+
 def _mapping(value: Any, source: str, key: str) -> dict[str, Any]:
     if value is None:
         return {}
@@ -167,15 +190,10 @@ def case_from_dict(data: Mapping[str, Any], source: str = "case") -> Case:
     values = {k: data.get(k, v) for k, v in _DEFAULTS.items()}
     for key in ("rollouts_per_iteration", "total_steps", "steps_per_epoch", "fit_n_init",
                 "fit_budget"):  # fmt: skip
-        v = values[key]
-        if isinstance(v, float) and v.is_integer():
-            values[key] = int(v)  # YAML reads 1e6 as a float
-    episode_length = data["episode_length"]
-    if isinstance(episode_length, float) and episode_length.is_integer():
-        episode_length = int(episode_length)
+        values[key] = _integer(values[key], source, key)
+    episode_length = _integer(data["episode_length"], source, "episode_length")
     for key in ("delta", "gamma"):
-        if not isinstance(values[key], int | float) or isinstance(values[key], bool):
-            raise ConfigError(f"{_where(source, key)}: expected a number, got {values[key]!r}")
+        values[key] = _number(values[key], source, key)
     scene = _mapping(data.get("scene"), source, "scene")
     if not scene:
         if "x" in names and "y" in names:
@@ -196,11 +214,11 @@ def case_from_dict(data: Mapping[str, Any], source: str = "case") -> Case:
         true_params=true_params,
         true_formula_text=true_formula,
         episode_length=episode_length,
-        delta=float(values["delta"]),
+        delta=values["delta"],
         rollouts_per_iteration=values["rollouts_per_iteration"],
         total_steps=values["total_steps"],
         steps_per_epoch=values["steps_per_epoch"],
-        gamma=float(values["gamma"]),
+        gamma=values["gamma"],
         fit_n_init=values["fit_n_init"],
         fit_budget=values["fit_budget"],
         options=_mapping(data.get("options"), source, "options"),

@@ -141,12 +141,18 @@ def _copy_model(dst: mujoco.MjModel, src: mujoco.MjModel) -> None:
         _copy_struct(getattr(dst, struct), getattr(src, struct))
 
 
-def model_differences(a: mujoco.MjModel, b: mujoco.MjModel) -> list[str]:
-    """Names of the model fields (arrays and option/visual/statistic values) that differ."""
+def model_differences(a: mujoco.MjModel, b: mujoco.MjModel, textures: bool = True) -> list[str]:
+    """Names of the model fields (arrays and option/visual/statistic values) that differ.
+
+    ``textures=False`` skips the ``tex_*`` fields (the skybox alone is 191 MB).
+    """
     out = []
     for name in _model_arrays(a):
+        if not textures and name.startswith("tex_"):
+            continue
         x, y = getattr(a, name), getattr(b, name)
-        if x.shape != y.shape or not np.array_equal(x, y, equal_nan=True):
+        nan_ok = np.issubdtype(x.dtype, np.floating)
+        if x.shape != y.shape or not np.array_equal(x, y, equal_nan=nan_ok):
             out.append(name)
 
     def walk(prefix: str, x: Any, y: Any) -> None:

@@ -5,7 +5,8 @@ Here they are made by running simple open-loop policies and keeping traces until
 has labelled enough of each kind. Three policy kinds, drawn in turn (and, once one kind of
 trace is complete, preferring the kind that has produced the missing label most often):
 
-- ``noise``: independent uniform actions, scaled by an amplitude drawn from [0.1, 1];
+- ``noise``: independent uniform actions, scaled by an amplitude drawn log-uniformly from
+  [0.03, 1] (small amplitudes keep the point robot near its start);
 - ``constant``: one random action held for the whole episode, plus small Gaussian noise;
 - ``gait``: a bang-bang periodic action per dimension, ``sign(sin(w t + phi_j))``, with
   w drawn from [0.3, 1.6] rad/step and a random phase per dimension (on the half cheetah
@@ -51,7 +52,7 @@ def _policy(
         return np.clip(mid + half * u, low, high)
 
     if kind == "noise":
-        amp = float(rng.uniform(0.1, 1.0))
+        amp = float(np.exp(rng.uniform(np.log(0.03), 0.0)))  # log-uniform in [0.03, 1]
         return (lambda t: scale(amp * rng.uniform(-1.0, 1.0, dim))), {"amplitude": amp}
     if kind == "constant":
         a = rng.uniform(-1.0, 1.0, dim)

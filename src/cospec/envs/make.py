@@ -144,7 +144,11 @@ def make_vector(
         for i in range(num_envs)
     ]
     if mode == "sync":
-        return gymnasium.vector.SyncVectorEnv(fns)
-    if mode == "async":
-        return gymnasium.vector.AsyncVectorEnv(fns)
-    raise ConfigError(f"vector mode must be 'sync' or 'async', got {mode!r}")
+        venv = gymnasium.vector.SyncVectorEnv(fns)
+    elif mode == "async":
+        venv = gymnasium.vector.AsyncVectorEnv(fns)
+    else:
+        raise ConfigError(f"vector mode must be 'sync' or 'async', got {mode!r}")
+    from cospec.envs.wrappers import StackedSignals
+
+    return StackedSignals(venv, len(case.signals))

@@ -8,10 +8,11 @@ from __future__ import annotations
 from typing import Any, SupportsFloat
 
 import gymnasium
+import numpy as np
 
 from cospec.envs.signals import SignalReader
 
-__all__ = ["CaseEnv"]
+__all__ = ["CaseEnv", "StackedSignals"]
 
 
 class CaseEnv(gymnasium.Wrapper):
@@ -65,3 +66,34 @@ class CaseEnv(gymnasium.Wrapper):
         info["env_cost"] = float(cost)
         info["signal"] = self.reader.at_step(self.env.unwrapped, info)
         return obs, float(reward), bool(terminated), bool(truncated), info
+
+
+class StackedSignals(gymnasium.vector.VectorEnvWrapper):
+    """A vector env whose ``info["signal"]`` is a float64 ``(num_envs, n_signals)`` array.
+
+    Gymnasium 0.28 gathers array-valued info entries into an object array; this stacks them.
+    Rows of envs that gave no signal are NaN.
+    """
+
+    def __init__(self, env: gymnasium.vector.VectorEnv, n_signals: int) -> None:
+        super().__init__(env)
+        self.n_signals = n_signals
+
+    def _stack(self, info: dict[str, Any]) -> dict[str, Any]:
+        if "signal" in info:
+            rows = np.full((self.num_envs, self.n_signals), np.nan)
+            mask = info.get("_signal", np.ones(self.num_envs, dtype=bool))
+            for i in np.flatnonzero(mask):
+                rows[i] = info["signal"][i]
+            info["signal"] = rows
+        return info
+
+    def reset_wait(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        """Reset all envs; signals stacked."""
+        obs, info = self.env.reset_wait(**kwargs)
+        return obs, self._stack(info)
+
+    def step_wait(self) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
+        """Step all envs; signals stacked."""
+        obs, reward, terminated, truncated, info = self.env.step_wait()
+        return obs, reward, terminated, truncated, self._stack(info)
