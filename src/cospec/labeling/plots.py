@@ -10,6 +10,7 @@ safe to call from server threads.
 from __future__ import annotations
 
 import io
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from cospec.labeling.store import atomic_write_bytes
 
 __all__ = ["xy_columns", "trace_figure", "trace_png", "save_trace_plot", "write_animation"]
 
+_RENDER_LOCK = threading.RLock()
 HAZARD = "#6c63d9"
 CIRCLE = "#2e9d57"
 WALL = "#8a8f98"
@@ -181,10 +183,11 @@ def trace_png(
     """The plot of one trace as PNG bytes."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    fig = trace_figure(trace, signals, scene, title)
-    FigureCanvasAgg(fig)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
+    with _RENDER_LOCK:  # rendering is CPU-bound anyway; one at a time keeps matplotlib safe
+        fig = trace_figure(trace, signals, scene, title)
+        FigureCanvasAgg(fig)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=100)
     return buf.getvalue()
 
 

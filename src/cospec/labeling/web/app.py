@@ -20,6 +20,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, RedirectResponse, Response
+from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from cospec.labeling.store import (
@@ -314,21 +315,31 @@ def create_app(
         trace_index(b, index)
         if label not in ("safe", "unsafe", "skip"):
             raise ApiError(400, "field 'label' must be 'safe', 'unsafe' or 'skip'")
-        try:
-            b.give(index, label, body_labeller(obj))
-        except BatchClosedError as exc:
-            raise ApiError(409, str(exc)) from None
-        return state(b)
+        who = body_labeller(obj)
+
+        def work() -> dict[str, Any]:  # file lock and fsync: off the event loop
+            try:
+                b.give(index, label, who)
+            except BatchClosedError as exc:
+                raise ApiError(409, str(exc)) from None
+            return state(b)
+
+        return await run_in_threadpool(work)
 
     @app.post("/api/iter/{it:int}/undo")
     async def undo(it: int, request: Request) -> dict[str, Any]:
         b = batch(it)
         obj = await json_body(request)
-        try:
-            undone = b.undo(body_labeller(obj))
-        except BatchClosedError as exc:
-            raise ApiError(409, str(exc)) from None
-        return {**state(b), "undone": undone}
+        who = body_labeller(obj)
+
+        def work() -> dict[str, Any]:
+            try:
+                undone = b.undo(who)
+            except BatchClosedError as exc:
+                raise ApiError(409, str(exc)) from None
+            return {**state(b), "undone": undone}
+
+        return await run_in_threadpool(work)
 
     return app
 

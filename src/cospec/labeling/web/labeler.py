@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import sys
 import threading
+from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
-from cospec.labeling.protocol import LabelContext, open_batch
+from cospec.labeling.protocol import LabelContext, default_labeller, open_batch
 from cospec.labeling.store import LabelBatch
 from cospec.labeling.web.server import DEFAULT_PORT, LabelServer
 
@@ -49,13 +50,23 @@ class WebLabeler:
         """The address of the page once the server runs."""
         return self.server.url if self.server else None
 
-    def _ensure_server(self, context: LabelContext) -> LabelServer:
-        if self.server is not None and self.server.run_dir != context.run_dir:
+    def start(self, run_dir: Path, labeller: str | None = None) -> str:
+        """Start the page for ``run_dir`` now (e.g. when a run begins); returns its address."""
+        run_dir = Path(run_dir)
+        if self.server is not None and self.server.run_dir != run_dir:
             self.close()
         if self.server is None:
             self.server = LabelServer(
-                context.run_dir, self.host, self.port, self.token, labeller=context.labeller
+                run_dir, self.host, self.port, self.token, labeller=labeller or default_labeller()
             ).start()
+            out = self.output or sys.stdout
+            out.write(f"cospec: the labelling page is at {self.server.url}\n")
+            out.flush()
+        return self.server.url
+
+    def _ensure_server(self, context: LabelContext) -> LabelServer:
+        self.start(context.run_dir, context.labeller)
+        assert self.server is not None
         return self.server
 
     def label(self, traces: TraceSet, context: LabelContext) -> np.ndarray:

@@ -58,6 +58,9 @@ class LabelServer:
         family, _, _, _, addr = infos[0]
         sock = socket.socket(family, socket.SOCK_STREAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        # accepted connections inherit this; without it small responses wait ~40 ms for a
+        # delayed ACK (Nagle) when uvicorn is handed a socket instead of binding its own
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         try:
             sock.bind(addr)
         except OSError as exc:
