@@ -185,6 +185,19 @@ def test_fit_runs_the_eight_hazard_goal_template() -> None:
     assert err["max_group_error"] <= np.hypot(0.3, 0.3) + 1e-9
 
 
+def test_block_bo_improves_on_its_initial_design() -> None:
+    centres = np.array([[-1.0, 0.5], [0.8, -0.6], [0.5, 1.2]])
+    ts, true = _hazard_set(centres, n=150, seed=4)
+    b = {p: (-2.0, 2.0) for p in true}
+    res = fit(hazards_template(3), ts, b, method="bo_blocks", budget=130, n_init=40, seed=0)
+    phases = [h["phase"] for h in res.history]
+    assert phases[:40] == ["init"] * 40 and {"block0", "block1", "block2"} <= set(phases)
+    assert len(res.history) == 130
+    assert res.mcr < min(h["mcr"] for h in res.history[:40])
+    with pytest.raises(ConfigError, match="every parameter"):
+        fit(hazards_template(3), ts, b, method="bo_blocks", budget=50, groups=[("cx_1", "cy_1")])
+
+
 def test_same_seed_same_result_other_seed_differs() -> None:
     ts = circle_set(n=60)
     b = {"x_neg": (-2, 0), "x_pos": (0, 2)}

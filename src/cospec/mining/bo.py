@@ -31,6 +31,9 @@ class BOSettings:
     num_restarts: int = 4  # optimize_acqf restarts
     raw_samples: int = 256  # optimize_acqf raw samples for picking the restarts
     torch_threads: int = 1  # torch intra-op threads while the loop runs (<= 2 on this machine)
+    acq_maxiter: int = 30  # L-BFGS iterations per acquisition optimisation
+    gp_maxiter: int = 60  # L-BFGS iterations per hyper-parameter fit
+    warm_start: bool = True  # start each GP from the previous step's hyper-parameters
 
 
 @dataclass
@@ -43,6 +46,7 @@ class BORun:
     objective_s: float = 0.0  # time inside the objective
     model_s: float = 0.0  # time fitting GPs and optimising the acquisition
     gp_fits: int = 0  # hyper-parameter optimisations run
+    gp_fit_s: float = 0.0  # part of model_s spent optimising GP hyper-parameters
 
 
 def initial_design(n: int, k: int, seed: int, design: str = "sobol") -> np.ndarray:
@@ -104,7 +108,8 @@ def bo_minimize(
         state = None
         for step in range(n_steps):
             t0 = time.perf_counter()
-            U, state, fitted = _next_point(run, lo, span, seed, step, s, state)
+            U, state, fitted, fit_s = _next_point(run, lo, span, seed, step, s, state)
+            run.gp_fit_s += fit_s
             run.gp_fits += int(fitted)
             run.model_s += time.perf_counter() - t0
             evaluate(U[None, :], "bo")
@@ -119,7 +124,7 @@ def bo_minimize(
 
 
 def _next_point(run: BORun, lo, span, seed: int, step: int, s: BOSettings, state):
-    """One acquisition: (unit-cube point, GP hyper-parameter state, whether they were refit)."""
+    """One acquisition: unit-cube point, GP hyper-parameters, whether refit, seconds fitting."""
     import torch
     from botorch.acquisition import LogExpectedImprovement
     from botorch.fit import fit_gpytorch_mll
@@ -131,7 +136,7 @@ def _next_point(run: BORun, lo, span, seed: int, step: int, s: BOSettings, state
     gen = np.random.default_rng([seed, step, 7])
     y = run.y
     if np.ptp(y) == 0.0:  # a flat landscape: the GP has nothing to say; explore at random
-        return gen.random(k), state, False
+        return gen.random(k), state, False, 0.0
 
     U = (run.X - lo) / span
     train_x = torch.as_tensor(U, dtype=torch.float64)
@@ -140,18 +145,22 @@ def _next_point(run: BORun, lo, span, seed: int, step: int, s: BOSettings, state
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # botorch's data-scaling hints: we scale ourselves
         model = SingleTaskGP(train_x, train_y, outcome_transform=None)
+    if not s.warm_start:
+        state = None  # the plain loop: fresh hyper-parameters, fitted at every step
     refit = state is None or step % max(1, s.refit_every) == 0
     if state is not None:
         model.load_state_dict(state)
+    t_fit = time.perf_counter()
     if refit:
         mll = ExactMarginalLogLikelihood(model.likelihood, model)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
-                fit_gpytorch_mll(mll)
+                fit_gpytorch_mll(mll, optimizer_kwargs={"options": {"maxiter": s.gp_maxiter}})
             except Exception:  # a failed fit keeps the previous hyper-parameters
                 if state is not None:
                     model.load_state_dict(state)
+    fit_s = time.perf_counter() - t_fit
     model.eval()
     acq = LogExpectedImprovement(model, best_f=float(yz.max()))
     unit = torch.stack([torch.zeros(k, dtype=torch.float64), torch.ones(k, dtype=torch.float64)])
@@ -159,8 +168,13 @@ def _next_point(run: BORun, lo, span, seed: int, step: int, s: BOSettings, state
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         cand, _ = optimize_acqf(
-            acq, bounds=unit, q=1, num_restarts=s.num_restarts, raw_samples=s.raw_samples
+            acq,
+            bounds=unit,
+            q=1,
+            num_restarts=s.num_restarts,
+            raw_samples=s.raw_samples,
+            options={"maxiter": s.acq_maxiter},
         )
     point = cand.detach().numpy().reshape(-1).clip(0.0, 1.0)
     new_state = {name: t.detach().clone() for name, t in model.state_dict().items()}
-    return point, new_state, refit
+    return point, new_state, refit, fit_s

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from cospec.errors import ConfigError
+from cospec.mining.blocks import block_bo_minimize
 from cospec.mining.bo import BOSettings, bo_minimize, initial_design
+from cospec.mining.metrics import groups_by_index
 from cospec.mining.objective import (
     margin_from_robustness,
     mcr_from_robustness,
@@ -22,7 +24,7 @@ from cospec.traces import TraceSet
 __all__ = ["fit", "check_bounds", "DEFAULT_BUDGET", "METHODS", "TIEBREAKS"]
 
 DEFAULT_BUDGET = 100
-METHODS = ("bo", "random")
+METHODS = ("bo", "bo_blocks", "random")
 TIEBREAKS = ("margin", "none")
 
 
@@ -80,12 +82,15 @@ def fit(
     tiebreak: str = "margin",
     progress: bool = False,
     settings: BOSettings | None = None,
+    groups: Sequence[Sequence[str]] | None = None,
 ) -> FitResult:
     """Parameters of ``template`` minimising the balanced misclassification rate on the set.
 
     ``template``: a pSTL string (parsed against ``traceset.signals``) or a ``Formula``.
-    ``method``: "bo" (GP + expected improvement, the paper's) or "random" (the same budget of
-    uniform random points). ``budget``: evaluations in all, default 100; ``n_init``: points of
+    ``method``: "bo" (GP + expected improvement over all parameters, the paper's), "bo_blocks"
+    (the same GP + EI applied to one group of parameters at a time after a global initial
+    design; groups from ``groups`` or the parameters' trailing numbers, e.g. cx1/cy1), or
+    "random" (the same budget of uniform random points). ``budget``: evaluations in all, default 100; ``n_init``: points of
     the initial Sobol design, default half the budget. ``tiebreak``: among the evaluations that
     reach the best rate, "margin" takes the one whose boundary is furthest from the nearest
     correctly classified trace, "none" the first one found (the paper's plain argmin).
@@ -100,7 +105,11 @@ def fit(
     budget = DEFAULT_BUDGET if budget is None else int(budget)
     if budget < 1:
         raise ConfigError(f"budget must be at least 1, got {budget}")
-    n_init = (max(1, budget // 2) if n_init is None else int(n_init)) if method == "bo" else budget
+    if method == "random":
+        n_init = budget
+    elif n_init is None:
+        n_init = max(1, budget // 2)
+    n_init = int(n_init)
     if not 1 <= n_init <= budget:
         raise ConfigError(f"n_init must be between 1 and budget={budget}, got {n_init}")
 
@@ -127,13 +136,41 @@ def fit(
             objective, lo, hi, budget, n_init, seed=seed, settings=s, progress=progress
         )
         X, y, phase = run.X, run.y, run.phase
-        timing = {"objective_s": run.objective_s, "model_s": run.model_s, "gp_fits": run.gp_fits}
+        timing = {
+            "objective_s": run.objective_s,
+            "model_s": run.model_s,
+            "gp_fit_s": run.gp_fit_s,
+            "gp_fits": run.gp_fits,
+        }
+    elif method == "bo_blocks":
+        blocks = _blocks(names, groups)
+
+        def objective2(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            rob = robustness_matrix(formula, data, P)
+            return (
+                np.atleast_1d(mcr_from_robustness(rob, labels)),
+                np.atleast_1d(margin_from_robustness(rob, labels)),
+            )
+
+        run, margin_all = block_bo_minimize(
+            objective2, lo, hi, blocks, budget, n_init, seed=seed, settings=s,
+            use_margin=tiebreak == "margin", progress=progress,
+        )  # fmt: skip
+        margins.append(margin_all)
+        X, y, phase = run.X, run.y, run.phase
+        timing = {
+            "objective_s": run.objective_s,
+            "model_s": run.model_s,
+            "gp_fit_s": run.gp_fit_s,
+            "gp_fits": run.gp_fits,
+        }
     else:
         t0 = time.perf_counter()
         X = lo + initial_design(budget, lo.size, seed, "random") * (hi - lo)
         y = objective(X)
         phase = ["random"] * budget
-        timing = {"objective_s": time.perf_counter() - t0, "model_s": 0.0, "gp_fits": 0}
+        timing = {"objective_s": time.perf_counter() - t0, "model_s": 0.0, "gp_fit_s": 0.0}
+        timing["gp_fits"] = 0
     margin = np.concatenate(margins)
 
     best = float(y.min())
@@ -144,8 +181,13 @@ def fit(
         i = int(tied[0])
     params = {p: float(v) for p, v in zip(names, X[i])}
     history = [
-        {"params": {p: float(v) for p, v in zip(names, x)}, "mcr": float(r), "phase": ph}
-        for x, r, ph in zip(X, y, phase)
+        {
+            "params": {p: float(v) for p, v in zip(names, x)},
+            "mcr": float(r),
+            "margin": float(mg),
+            "phase": ph,
+        }
+        for x, r, mg, ph in zip(X, y, margin, phase)
     ]
     formula_text = template if isinstance(template, str) else str(formula)
     return FitResult(
@@ -168,3 +210,16 @@ def fit(
         n_tied=int(tied.size),
         timing={k: float(v) for k, v in timing.items()},
     )
+
+
+def _blocks(names: tuple[str, ...], groups: Sequence[Sequence[str]] | None) -> list[list[int]]:
+    """Index blocks for block-coordinate BO: given groups, numbered groups, or one per name."""
+    if groups is None:
+        try:
+            groups = groups_by_index(list(names))
+        except ValueError:
+            groups = [(n,) for n in names]
+    flat = [n for g in groups for n in g]
+    if sorted(flat) != sorted(names) or len(set(flat)) != len(flat):
+        raise ConfigError(f"groups {list(groups)} must list every parameter {list(names)} once")
+    return [[names.index(n) for n in g] for g in groups]

@@ -22,7 +22,7 @@ class FitResult:
     mcr: float  # balanced misclassification rate of ``params`` on the fitting traces
     template: str  # the pSTL template as text
     signals: tuple[str, ...]  # signal names the template speaks about
-    history: list[dict[str, Any]]  # per evaluation, in order: {"params", "mcr", "phase"}
+    history: list[dict[str, Any]]  # per evaluation, in order: params, mcr, margin, phase
     best_so_far: list[float]  # running minimum of the rate (the paper's BO learning curve)
     wall_time_s: float  # whole fit
     margin: float = 0.0  # smallest |robustness| over correctly classified traces at ``params``
