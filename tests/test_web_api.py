@@ -261,3 +261,58 @@ def test_cli_errors_are_one_line(tmp_path, run_dir, capsys):
         assert "pick another --port" in capsys.readouterr().err
     assert main(["label", "serve", str(run_dir), "--token", "short"]) == 2
     assert "token" in capsys.readouterr().err
+
+
+RENDER_SCRIPT = """
+import os, sys
+os.environ.setdefault("MUJOCO_GL", "egl")
+import numpy as np
+from cospec.envs import get_case, make
+from cospec.labeling import write_animation
+env = make(get_case("circle"), seed=0, render_mode="rgb_array", width=64, height=64,
+           camera_name="fixedfar")
+env.reset(seed=0)
+frames = [env.render()]
+for t in range(6):
+    env.step(env.action_space.sample())
+    frames.append(env.render())
+write_animation(np.stack(frames).astype(np.uint8), sys.argv[1], fps=5)
+"""
+
+
+def test_real_rollout_animation_is_served(run_dir, tmp_path):
+    """Frames rendered by MuJoCo (software EGL) become a GIF the page shows."""
+    import subprocess
+    import sys
+
+    from PIL import Image
+
+    batch = LabelBatch(run_dir / "to_label/iter_001")
+    target = batch.anim_path(2)
+    proc = subprocess.run(
+        [sys.executable, "-c", RENDER_SCRIPT, str(target)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    last = (proc.stderr.strip().splitlines() or [""])[-1]
+    if proc.returncode != 0 and any(w in proc.stderr for w in ("EGL", "OpenGL", "FatalError")):
+        pytest.skip(f"MuJoCo cannot render here: {last}")
+    assert proc.returncode == 0, proc.stderr
+    with LabelServer(run_dir, port=0) as srv:
+        base = f"http://127.0.0.1:{srv.port}"
+        assert httpx.get(base + "/api/iter/1/state").json()["has_anim"] == [
+            False,
+            False,
+            True,
+            False,
+            False,
+            False,
+        ]
+        r = httpx.get(base + "/api/iter/1/trace/2/anim.gif")
+        assert r.status_code == 200 and r.headers["content-type"] == "image/gif"
+    import io
+
+    gif = Image.open(io.BytesIO(r.content))
+    assert gif.n_frames == 7 and gif.size == (64, 64)
+    assert np.asarray(gif.convert("RGB")).std() > 5  # a picture, not a blank frame
