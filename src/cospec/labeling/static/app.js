@@ -207,7 +207,7 @@
       banner.className = "banner done";
       banner.hidden = false;
     } else if (state.complete) {
-      banner.textContent = `All ${n} traces are labelled: handing them to the run… (Z undoes the last one)`;
+      banner.textContent = `All ${n} traces are labelled. A waiting run takes them in a few seconds; Z still undoes the last one.`;
       banner.className = "banner done";
       banner.hidden = false;
     } else {
