@@ -125,6 +125,8 @@ def test_parse_label_and_csv_problems(tmp_path):
     assert len(problems) == 3
     assert any("line 3" in p and "perhaps" in p for p in problems)
     assert any("no trace 9" in p for p in problems)
+    path.write_text("\ufefftrace;label;plot\n1;Unsafe;x.png\n2;s;y.png\n")  # BOM, semicolons
+    assert read_labels_csv(path, 3) == ({0: "unsafe", 1: "safe"}, [])
 
 
 def _person(label_dir, answers, delay=0.05):
@@ -199,7 +201,9 @@ def test_plots_for_both_scene_kinds():
     timg = Image.open(io.BytesIO(trace_png(v, ["v"], TIME)))
     assert timg.size[0] > timg.size[1]
     three = Image.open(
-        io.BytesIO(trace_png(np.random.rand(30, 3), ["a", "b", "c"], {"kind": "time"}))
+        io.BytesIO(
+            trace_png(np.random.default_rng(0).random((30, 3)), ["a", "b", "c"], {"kind": "time"})
+        )
     )
     assert three.size[1] > timg.size[1]  # one panel per signal when the scene names none
     with pytest.raises(ConfigError, match="scene.signal"):

@@ -56,7 +56,9 @@ def read_labels_csv(path: Path, n: int) -> tuple[dict[int, str | None], list[str
         return {}, []
     except UnicodeDecodeError:
         return {}, [f"{path} is not UTF-8 text"]
-    rows = list(csv.reader(io.StringIO(text)))
+    first = text.split("\n", 1)[0]
+    delimiter = ";" if ";" in first and "," not in first else ","  # spreadsheets in some locales
+    rows = list(csv.reader(io.StringIO(text), delimiter=delimiter))
     if not rows:
         return {}, []
     header = [h.strip().lower() for h in rows[0]]
