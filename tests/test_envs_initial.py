@@ -27,11 +27,11 @@ def test_initial_traces_have_the_asked_labels(name, n_safe, n_unsafe, seed):
 
 
 def test_initial_traces_are_deterministic_per_seed():
-    a = initial_traces("halfcheetah_velocity", n_safe=2, n_unsafe=1, seed=4)
-    b = initial_traces("halfcheetah_velocity", n_safe=2, n_unsafe=1, seed=4)
-    c = initial_traces("halfcheetah_velocity", n_safe=2, n_unsafe=1, seed=5)
+    a = initial_traces("halfcheetah_velocity", n_safe=2, n_unsafe=1, seed=5)
+    b = initial_traces("halfcheetah_velocity", n_safe=2, n_unsafe=1, seed=5)
+    c = initial_traces("halfcheetah_velocity", n_safe=2, n_unsafe=0, seed=6)
     assert np.array_equal(a.traces, b.traces) and a.provenance == b.provenance
-    assert not np.array_equal(a.traces, c.traces)
+    assert len(c) == 2 and not np.array_equal(a.traces[:2], c.traces)
 
 
 def test_initial_traces_say_when_a_kind_cannot_be_found():

@@ -164,6 +164,8 @@ class SignalReader:
 
     @staticmethod
     def _as_float(value: Any, text: str) -> float:
+        if isinstance(value, float | np.floating | int | np.integer):  # the common, fast case
+            return float(value)
         arr = np.asarray(value, dtype=np.float64)
         if arr.shape != ():
             raise ConfigError(

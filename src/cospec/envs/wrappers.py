@@ -36,6 +36,7 @@ class CaseEnv(gymnasium.Wrapper):
         self.reader = reader
         self.signal_names: tuple[str, ...] = reader.names
         self.case = case
+        self._root = env.unwrapped
         self._pending_seed = seed
         if seed is not None:
             self.action_space.seed(int(seed))
@@ -50,7 +51,7 @@ class CaseEnv(gymnasium.Wrapper):
         self._pending_seed = None
         obs, info = self.env.reset(seed=seed, options=options)
         info = dict(info)
-        info["signal"] = self.reader.at_reset(self.env.unwrapped, info)
+        info["signal"] = self.reader.at_reset(self._root, info)
         info["env_cost"] = 0.0
         return obs, info
 
@@ -64,7 +65,7 @@ class CaseEnv(gymnasium.Wrapper):
             cost = info.get("cost", 0.0)
         info = dict(info)
         info["env_cost"] = float(cost)
-        info["signal"] = self.reader.at_step(self.env.unwrapped, info)
+        info["signal"] = self.reader.at_step(self._root, info)
         return obs, float(reward), bool(terminated), bool(truncated), info
 
 
