@@ -27,6 +27,7 @@ __all__ = ["SignalSource", "parse_source", "SignalReader"]
 
 _PART_RE = re.compile(r"^([A-Za-z_][A-Za-z_0-9]*)((?:\[-?\d+\])*)$")
 _INDEX_RE = re.compile(r"\[(-?\d+)\]")
+_SCALARS = (float, np.floating, int, np.integer)
 _NUMBER_RE = re.compile(r"^[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?$")
 
 
@@ -164,7 +165,7 @@ class SignalReader:
 
     @staticmethod
     def _as_float(value: Any, text: str) -> float:
-        if isinstance(value, float | np.floating | int | np.integer):  # the common, fast case
+        if isinstance(value, _SCALARS):  # the common, fast case
             return float(value)
         arr = np.asarray(value, dtype=np.float64)
         if arr.shape != ():

@@ -63,7 +63,6 @@ class CaseEnv(gymnasium.Wrapper):
         else:
             obs, reward, terminated, truncated, info = out
             cost = info.get("cost", 0.0)
-        info = dict(info)
         info["env_cost"] = float(cost)
         info["signal"] = self.reader.at_step(self._root, info)
         return obs, float(reward), bool(terminated), bool(truncated), info
