@@ -82,3 +82,18 @@ def test_cospec_env_matches_plain_safety_gymnasium():
     plain.close()
     ours.close()
     again.close()
+
+
+def test_light_compile_failure_falls_back_to_a_full_compile(monkeypatch):
+    from cospec.envs import fast_reset
+
+    monkeypatch.setattr(fast_reset, "_light_xml", lambda xml: "<mujoco><broken")
+    env = make("circle", seed=0, episode_length=5)
+    obs, info = env.reset()
+    assert obs.shape == (28,) and info["signal"].shape == (2,)
+    env.step(np.zeros(2))
+    env.reset()
+    stats = env.fast_reset_stats
+    assert (stats.fast, stats.full) == (0, 2)
+    assert all("light compile failed" in r for r in stats.fallback_reasons)
+    env.close()

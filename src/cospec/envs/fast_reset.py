@@ -205,19 +205,26 @@ def _cached_yaml_load(stream: Any, Loader: Any = None) -> Any:  # noqa: N803 (ya
     return copy.deepcopy(_YAML_CACHE[key])
 
 
-def _generate_xml(world: Any) -> tuple[str, mujoco.MjModel]:
+class _LightCompileFailed(Exception):
+    """The texture-free XML did not compile; the caller compiles the full XML instead."""
+
+
+def _generate_xml(world: Any) -> tuple[str, mujoco.MjModel | None]:
     """Run the world's own XML generation, compiling the result light instead of in full.
 
     ``World.build`` reads its asset table with ``yaml.load`` and compiles with
     ``mujoco.MjModel.from_xml_string`` at its end; for the duration of the call its module
     sees stand-ins (a cached YAML read, the light compile), and the engine's model and data
-    are put back afterwards.
+    are put back afterwards. The model is None when the light XML does not compile.
     """
-    compiled: dict[str, Any] = {}
+    compiled: dict[str, Any] = {"model": None}
 
     def light_compile(xml: str) -> mujoco.MjModel:
         compiled["xml"] = xml
-        compiled["model"] = mujoco.MjModel.from_xml_string(_light_xml(xml))
+        try:
+            compiled["model"] = mujoco.MjModel.from_xml_string(_light_xml(xml))
+        except ValueError as exc:  # MuJoCo reports XML/compile errors as ValueError
+            raise _LightCompileFailed(str(exc)) from exc
         return compiled["model"]
 
     shim = types.SimpleNamespace(
@@ -232,6 +239,8 @@ def _generate_xml(world: Any) -> tuple[str, mujoco.MjModel]:
     sg_world.mujoco, sg_world.yaml = shim, yaml_shim
     try:
         world.build()
+    except _LightCompileFailed:
+        pass
     finally:
         sg_world.mujoco, sg_world.yaml = real_mujoco, real_yaml
         engine.update(old_model, old_data)
@@ -267,7 +276,7 @@ class _FastWorldBuilder:
             task.world.parse(task.world_info.world_config_dict)
             self._rebuild(task.world)
 
-    def _full_compile(self, world: Any, xml: str, key: tuple, reason: str) -> None:
+    def _full_compile(self, world: Any, xml: str, key: tuple | None, reason: str) -> None:
         model = mujoco.MjModel.from_xml_string(xml)
         data = mujoco.MjData(model)
         mujoco.mj_forward(model, data)
@@ -276,12 +285,16 @@ class _FastWorldBuilder:
         self.key = key
         self.stats.full += 1
         self.stats.fallback_reasons.append(reason)
-        _remember(key, model)
+        if key is not None:
+            _remember(key, model)
         if self.task.viewer:
             self.task._update_viewer(model, data)
 
     def _first_build(self, world: Any) -> None:
         xml, light = _generate_xml(world)
+        if light is None:
+            self._full_compile(world, xml, None, "first build (light compile failed)")
+            return
         key = _structure_key(light, _texture_key(xml))
         cached = _MODEL_CACHE.get(key)
         if cached is None:
@@ -299,6 +312,9 @@ class _FastWorldBuilder:
 
     def _rebuild(self, world: Any) -> None:
         xml, light = _generate_xml(world)
+        if light is None:
+            self._full_compile(world, xml, None, "light compile failed")
+            return
         key = _structure_key(light, _texture_key(xml))
         if key != self.key:
             self._full_compile(world, xml, key, "structure or textures changed")
