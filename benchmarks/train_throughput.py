@@ -1,13 +1,14 @@
 """Training throughput: cospec TD3Lag vs OmniSafe 0.5.0 TD3Lag on SafetyPointCircle1-v0.
 
-Both run in the same invocation, one after the other, with the same network sizes (256x256),
+Both run in the same invocation (side by side by default, so they share the machine's load;
+``--sequential`` for one after the other), with the same network sizes (256x256),
 batch size (256), one gradient update per environment step, the same number of random start
 steps and the same torch thread count. Reported: environment steps per second over the epochs
 in which every step also does an update. OmniSafe lives in its own virtualenv
 (.venv-omnisafe, created here on first use: ``pip install safety-gymnasium==1.0.0
 omnisafe==0.5.0``; a plain ``pip install omnisafe==0.5.0`` backtracks to safety-gymnasium 0.4.1).
 
-    .venv/bin/python benchmarks/train_throughput.py [--steps 5000] [--threads 2]
+    .venv/bin/python benchmarks/train_throughput.py [--steps 4000] [--threads 1] [--sequential]
 """
 
 from __future__ import annotations
@@ -131,37 +132,52 @@ def run_cospec(steps: int, start: int, spe: int, threads: int, fast_reset: bool)
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=5000, help="env steps per run")
+    ap.add_argument("--steps", type=int, default=4000, help="env steps per run")
     ap.add_argument("--start", type=int, default=1000, help="random steps before learning")
     ap.add_argument("--epoch", type=int, default=1000, help="steps per epoch (FPS window)")
-    ap.add_argument("--threads", type=int, default=2, help="torch threads for both")
-    ap.add_argument("--skip-stock", action="store_true", help="skip cospec with stock resets")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads for each run")
+    ap.add_argument(
+        "--sequential",
+        action="store_true",
+        help="one run after the other (default: side by side, so that both see the "
+        "same load on a shared machine)",
+    )
+    ap.add_argument("--stock", action="store_true", help="also cospec with stock env resets")
     args = ap.parse_args()
     os.environ.setdefault("PYTHONWARNINGS", "ignore")
     ensure_omnisafe()
+    mode = "one after the other" if args.sequential else "side by side"
     print(
-        f"{ENV_ID}: {args.steps} steps, {args.start} random, 256x256, batch 256, "
-        f"1 update/step, {args.threads} torch threads",
+        f"{ENV_ID}: {args.steps} steps ({args.start} random), 256x256, batch 256, "
+        f"1 update/step, {args.threads} torch thread(s) each, {mode}",
         flush=True,
     )
-    omni = run_omnisafe(args.steps, args.start, args.epoch, args.threads)
-    print(
-        f"  OmniSafe 0.5.0 TD3Lag          {omni['steps_per_s']:7.1f} steps/s "
-        f"(wall {omni['wall_s']:.0f} s)",
-        flush=True,
-    )
-    ours = run_cospec(args.steps, args.start, args.epoch, args.threads, fast_reset=True)
-    print(
-        f"  cospec TD3Lag                  {ours['steps_per_s']:7.1f} steps/s "
-        f"(wall {ours['wall_s']:.0f} s)   ratio {ours['steps_per_s'] / omni['steps_per_s']:.2f}x",
-        flush=True,
-    )
-    if not args.skip_stock:
-        stock = run_cospec(args.steps, args.start, args.epoch, args.threads, fast_reset=False)
+    jobs = {
+        "OmniSafe 0.5.0 TD3Lag": lambda: run_omnisafe(
+            args.steps, args.start, args.epoch, args.threads
+        ),
+        "cospec TD3Lag": lambda: run_cospec(
+            args.steps, args.start, args.epoch, args.threads, fast_reset=True
+        ),
+    }
+    if args.stock:
+        jobs["cospec TD3Lag, stock resets"] = lambda: run_cospec(
+            args.steps, args.start, args.epoch, args.threads, fast_reset=False
+        )
+    if args.sequential:
+        results = {name: fn() for name, fn in jobs.items()}
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
+            futures = {name: pool.submit(fn) for name, fn in jobs.items()}
+            results = {name: f.result() for name, f in futures.items()}
+    omni = results["OmniSafe 0.5.0 TD3Lag"]["steps_per_s"]
+    for name, r in results.items():
+        ratio = "" if name.startswith("OmniSafe") else f"   ratio {r['steps_per_s'] / omni:.2f}x"
         print(
-            f"  cospec TD3Lag, stock resets    {stock['steps_per_s']:7.1f} steps/s "
-            f"(wall {stock['wall_s']:.0f} s)   ratio "
-            f"{stock['steps_per_s'] / omni['steps_per_s']:.2f}x",
+            f"  {name:30s} {r['steps_per_s']:7.1f} steps/s while learning "
+            f"(wall {r['wall_s']:.0f} s){ratio}",
             flush=True,
         )
 
