@@ -1,7 +1,8 @@
 """Environment throughput: stock Safety-Gymnasium vs cospec's envs, side by side, per case.
 
 Random actions, whole episodes, resets included (the construction and first reset of each
-env are excluded for both). The stock peer is ``safety_gymnasium.make(env_id)`` as shipped;
+env are excluded for both); stock and cospec episodes alternate, so that load from other jobs
+on a shared machine hits both alike. The stock peer is ``safety_gymnasium.make(env_id)`` as shipped;
 cospec's is ``cospec.envs.make(case)`` (fast reset on, signals in info). A second table
 compares vectorised collection on this machine: one env vs Gymnasium's Sync/Async vector envs
 of two cospec envs.
@@ -36,29 +37,48 @@ def _stock(env_id: str):
     return safety_gymnasium.make(env_id)
 
 
-def _run(env, episodes: int, seed: int, n_actions: int) -> dict:
-    """Steps/s over ``episodes`` whole episodes after one warm-up reset; per-reset time too."""
-    rng = np.random.default_rng(seed)
-    env.reset(seed=seed)  # warm-up: the first build is not what we measure
-    steps, reset_time = 0, 0.0
-    start = time.perf_counter()
-    for _ in range(episodes):
+class _Timer:
+    """Steps/s of one env over whole episodes (resets included), one episode at a time."""
+
+    def __init__(self, env, seed: int, n_actions: int) -> None:
+        self.env, self.n_actions = env, n_actions
+        self.rng = np.random.default_rng(seed)
+        self.steps, self.wall, self.reset_time, self.episodes = 0, 0.0, 0.0, 0
+        env.reset(seed=seed)  # warm-up: the first build is not what we measure
+
+    def episode(self) -> None:
         t0 = time.perf_counter()
-        env.reset()
-        reset_time += time.perf_counter() - t0
+        self.env.reset()
+        t1 = time.perf_counter()
         while True:
-            out = env.step(rng.uniform(-1.0, 1.0, n_actions))
-            steps += 1
+            out = self.env.step(self.rng.uniform(-1.0, 1.0, self.n_actions))
+            self.steps += 1
             if out[-3] or out[-2]:  # terminated, truncated (5- and 6-tuples alike)
                 break
-    wall = time.perf_counter() - start
-    return {
-        "episodes": episodes,
-        "steps": steps,
-        "wall_s": wall,
-        "steps_per_s": steps / wall,
-        "reset_ms": 1000.0 * reset_time / episodes,
-    }
+        self.wall += time.perf_counter() - t0
+        self.reset_time += t1 - t0
+        self.episodes += 1
+
+    def result(self) -> dict:
+        return {
+            "episodes": self.episodes,
+            "steps": self.steps,
+            "wall_s": self.wall,
+            "steps_per_s": self.steps / self.wall,
+            "reset_ms": 1000.0 * self.reset_time / self.episodes,
+        }
+
+
+def _side_by_side(stock_env, ours_env, stock_episodes: int, episodes: int, seed: int) -> tuple:
+    """Alternate stock and cospec episodes, so that load from other jobs hits both alike."""
+    n_act = stock_env.action_space.shape[0]
+    stock, ours = _Timer(stock_env, seed, n_act), _Timer(ours_env, seed, n_act)
+    for i in range(max(stock_episodes, episodes)):
+        if i < stock_episodes:
+            stock.episode()
+        if i < episodes:
+            ours.episode()
+    return stock.result(), ours.result()
 
 
 def _vector(case_name: str, mode: str | None, vector_steps: int, seed: int) -> dict:
@@ -115,13 +135,10 @@ def main() -> None:
           f"{'stock reset ms':>16}{'cospec reset ms':>17}")  # fmt: skip
     for name in args.cases:
         case = get_case(name)
-        stock_env = _stock(case.env_id)
-        n_act = stock_env.action_space.shape[0]
+        stock_env, ours_env = _stock(case.env_id), make(case, seed=args.seed)
         stock_episodes = args.stock_episodes if "Point" in case.env_id else args.episodes
-        stock = _run(stock_env, stock_episodes, args.seed, n_act)
+        stock, ours = _side_by_side(stock_env, ours_env, stock_episodes, args.episodes, args.seed)
         stock_env.close()
-        ours_env = make(case, seed=args.seed)
-        ours = _run(ours_env, args.episodes, args.seed, n_act)
         ours_env.close()
         ratio = ours["steps_per_s"] / stock["steps_per_s"]
         results["cases"][name] = {"env_id": case.env_id, "stock": stock, "cospec": ours,
