@@ -145,7 +145,11 @@ def main(argv: list[str] | None = None) -> int:
                           f"held-out MCR {m:.4f}")  # fmt: skip
     print(f"\ntotal {time.perf_counter() - t_all:.0f} s on {os.cpu_count()} cores")
     if args.out:
-        Path(args.out).write_text(json.dumps(rows, indent=1))
+        out = Path(args.out)
+        tmp = out.with_name(f".{out.name}.tmp")
+        tmp.write_text(json.dumps(rows, indent=1))
+        os.replace(tmp, out)
+        print(f"wrote {out}")
     return 0
 
 

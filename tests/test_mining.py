@@ -13,9 +13,14 @@ from cospec import stl
 from cospec.errors import ConfigError
 from cospec.mining import FitResult, balanced_mcr, fit, parameter_error
 from cospec.mining.fit import check_bounds
-from cospec.mining.objective import margin_from_robustness, mcr_from_robustness
+from cospec.mining.objective import (
+    hinge_from_robustness,
+    margin_from_robustness,
+    mcr_from_robustness,
+)
 from cospec.traces import TraceSet
 
+PAPER = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "paper_initial_traces"
 CIRCLE = "G(not((x < x_neg) or (x > x_pos)))"
 CHEETAH = "G(not(v_x > u_max))"
 
@@ -60,6 +65,12 @@ def test_mcr_counts_zero_robustness_as_unsafe() -> None:
     assert mcr_from_robustness(rob[1], only_safe) == 0.5  # one class: its own error rate
     with pytest.raises(ValueError, match="needs labelled traces"):
         mcr_from_robustness(rob, np.full(5, -1, dtype=np.int8))
+
+
+def test_hinge_measures_how_wrong_the_misclassified_traces_are() -> None:
+    labels = np.array([1, 1, 0, 0], dtype=np.int8)
+    rob = np.array([[1.0, 2.0, -1.0, 0.0], [-0.5, 2.0, 3.0, -1.0], [0.0, 1.0, 0.0, 0.0]])
+    np.testing.assert_allclose(hinge_from_robustness(rob, labels), [0.0, 0.5 * (0.25 + 0.75), 0.0])
 
 
 def test_margin_is_smallest_abs_robustness_of_correct_traces() -> None:
@@ -111,6 +122,8 @@ def test_fit_rejects_bad_arguments() -> None:
         fit(CIRCLE, ts, b, budget=5, n_init=6)
     with pytest.raises(ConfigError, match="budget"):
         fit(CIRCLE, ts, b, budget=0)
+    with pytest.raises(ConfigError, match="shaping"):
+        fit(CIRCLE, ts, b, shaping="soft")
     with pytest.raises(ConfigError, match="signals"):
         fit(stl.parse("G(v < u)", signals=["v"]), ts, {"u": (0, 1)}, budget=4)
     with pytest.raises(ValueError, match="labelled"):
@@ -124,7 +137,8 @@ def test_fit_recovers_circle_limits_and_records_history() -> None:
     res = fit(CIRCLE, ts, b, budget=40, n_init=20, seed=0)
     assert res.mcr <= 0.05
     assert abs(res.params["x_neg"] + 1.2) < 0.1 and abs(res.params["x_pos"] - 1.0) < 0.1
-    assert len(res.history) == 40 and [h["phase"] for h in res.history].count("init") == 20
+    phases = [h["phase"] for h in res.history]
+    assert len(res.history) == 40 and phases.count("init") == 20 and phases[-1] == "bo-local"
     assert res.best_so_far == sorted(res.best_so_far, reverse=True)
     assert res.best_so_far[-1] == res.mcr == min(h["mcr"] for h in res.history)
     assert res.timing["gp_fits"] >= 1 and res.timing["objective_s"] > 0
@@ -284,3 +298,18 @@ def test_cli_fit_with_explicit_template(tmp_path: Path, capsys) -> None:
     assert "NAME=LO:HI" in capsys.readouterr().err
     assert main(["fit", "--traces", str(path), "--template", CIRCLE, "--bound", "x_neg=-2:0"]) == 2
     assert "x_pos" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not (PAPER / "circle.npz").exists(), reason="paper traces not available")
+def test_cli_fit_case_on_paper_traces(capsys) -> None:
+    from cospec.cli import main
+
+    f = str(PAPER / "halfcheetah_velocity.npz")
+    args = ["fit", "--case", "halfcheetah_velocity", "--traces", f, "--paper", "--oracle",
+            "--budget", "12", "--n-init", "8"]  # fmt: skip
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "u_max" in out and "(true  3.2096)" in out and "objective" in out
+    assert main(["fit", "--case", "halfcheetah_velocity", "--traces", f]) == 2
+    assert "load_paper_traces" in capsys.readouterr().err
+    assert main(["fit", "--traces", f, "--paper"]) == 2

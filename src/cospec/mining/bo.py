@@ -4,6 +4,11 @@ The paper's upper level: an initial space-filling design (scrambled Sobol or uni
 then one candidate at a time chosen by maximising log expected improvement under a
 ``SingleTaskGP`` fitted to everything seen so far. The objective is minimised.
 
+The rate is piecewise constant and its best region can be a sliver (circle, all paper traces:
+0.09 x 0.03 of a 2 x 2 box). So the last ``local_frac`` of the steps maximise EI inside a box
+around the best point so far (as trust-region BO does), halving its side after
+``local_patience`` steps without improvement.
+
 Speed: refitting the GP's hyper-parameters from scratch at every step dominates the run time
 (MEASUREMENTS.md). Here each step conditions a fresh GP on all data but reuses the previous
 step's hyper-parameters, and re-optimises them (warm-started) only every ``refit_every`` steps.
@@ -34,6 +39,10 @@ class BOSettings:
     acq_maxiter: int = 30  # L-BFGS iterations per acquisition optimisation
     gp_maxiter: int = 60  # L-BFGS iterations per hyper-parameter fit
     warm_start: bool = True  # start each GP from the previous step's hyper-parameters
+    local_frac: float = 0.5  # last fraction of the BO steps that search a box around the best
+    local_side: float = 0.2  # starting side of that box, as a fraction of each range
+    local_patience: int = 3  # steps without improvement before the box side is halved
+    local_min_side: float = 1.0 / 64.0  # smallest box side; it restarts at local_side after
 
 
 @dataclass
@@ -104,15 +113,28 @@ def bo_minimize(
         from tqdm import tqdm
 
         bar = tqdm(total=n_steps, desc="BO", unit="eval", leave=False)
+    first_local = n_steps - int(round(s.local_frac * n_steps))
     try:
         state = None
+        side, stale = s.local_side, 0
         for step in range(n_steps):
             t0 = time.perf_counter()
-            U, state, fitted, fit_s = _next_point(run, lo, span, seed, step, s, state)
+            box = None
+            if step >= first_local:
+                centre = (run.X[int(np.argmin(run.y))] - lo) / span
+                box = (np.clip(centre - side / 2, 0, 1), np.clip(centre + side / 2, 0, 1))
+            U, state, fitted, fit_s = _next_point(run, lo, span, seed, step, s, state, box)
             run.gp_fit_s += fit_s
             run.gp_fits += int(fitted)
             run.model_s += time.perf_counter() - t0
-            evaluate(U[None, :], "bo")
+            best_before = run.y.min()
+            evaluate(U[None, :], "bo" if box is None else "bo-local")
+            if box is not None:
+                stale = 0 if run.y[-1] < best_before else stale + 1
+                if stale >= s.local_patience:
+                    side, stale = side / 2, 0
+                    if side < s.local_min_side:
+                        side = s.local_side
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(best=f"{run.y.min():.4f}")
@@ -123,7 +145,7 @@ def bo_minimize(
     return run
 
 
-def _next_point(run: BORun, lo, span, seed: int, step: int, s: BOSettings, state):
+def _next_point(run: BORun, lo, span, seed: int, step: int, s: BOSettings, state, box=None):
     """One acquisition: unit-cube point, GP hyper-parameters, whether refit, seconds fitting."""
     import torch
     from botorch.acquisition import LogExpectedImprovement
@@ -136,7 +158,8 @@ def _next_point(run: BORun, lo, span, seed: int, step: int, s: BOSettings, state
     gen = np.random.default_rng([seed, step, 7])
     y = run.y
     if np.ptp(y) == 0.0:  # a flat landscape: the GP has nothing to say; explore at random
-        return gen.random(k), state, False, 0.0
+        u = gen.random(k)
+        return (u if box is None else box[0] + u * (box[1] - box[0])), state, False, 0.0
 
     U = (run.X - lo) / span
     train_x = torch.as_tensor(U, dtype=torch.float64)
@@ -163,7 +186,12 @@ def _next_point(run: BORun, lo, span, seed: int, step: int, s: BOSettings, state
     fit_s = time.perf_counter() - t_fit
     model.eval()
     acq = LogExpectedImprovement(model, best_f=float(yz.max()))
-    unit = torch.stack([torch.zeros(k, dtype=torch.float64), torch.ones(k, dtype=torch.float64)])
+    if box is None:
+        unit = torch.stack(
+            [torch.zeros(k, dtype=torch.float64), torch.ones(k, dtype=torch.float64)]
+        )
+    else:
+        unit = torch.as_tensor(np.stack(box), dtype=torch.float64)
     torch.manual_seed(int(gen.integers(2**31)))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -175,6 +203,6 @@ def _next_point(run: BORun, lo, span, seed: int, step: int, s: BOSettings, state
             raw_samples=s.raw_samples,
             options={"maxiter": s.acq_maxiter},
         )
-    point = cand.detach().numpy().reshape(-1).clip(0.0, 1.0)
+    point = cand.detach().numpy().reshape(-1).clip(unit[0].numpy(), unit[1].numpy())
     new_state = {name: t.detach().clone() for name, t in model.state_dict().items()}
     return point, new_state, refit, fit_s

@@ -14,6 +14,7 @@ from cospec.mining.blocks import block_bo_minimize
 from cospec.mining.bo import BOSettings, bo_minimize, initial_design
 from cospec.mining.metrics import groups_by_index
 from cospec.mining.objective import (
+    hinge_from_robustness,
     margin_from_robustness,
     mcr_from_robustness,
     robustness_matrix,
@@ -26,6 +27,7 @@ __all__ = ["fit", "check_bounds", "DEFAULT_BUDGET", "METHODS", "TIEBREAKS"]
 DEFAULT_BUDGET = 100
 METHODS = ("bo", "bo_blocks", "random")
 TIEBREAKS = ("margin", "none")
+SHAPINGS = ("hinge", "none")
 
 
 def check_bounds(
@@ -83,6 +85,7 @@ def fit(
     progress: bool = False,
     settings: BOSettings | None = None,
     groups: Sequence[Sequence[str]] | None = None,
+    shaping: str = "hinge",
 ) -> FitResult:
     """Parameters of ``template`` minimising the balanced misclassification rate on the set.
 
@@ -102,6 +105,8 @@ def fit(
         raise ConfigError(f"method must be one of {METHODS}, got {method!r}")
     if tiebreak not in TIEBREAKS:
         raise ConfigError(f"tiebreak must be one of {TIEBREAKS}, got {tiebreak!r}")
+    if shaping not in SHAPINGS:
+        raise ConfigError(f"shaping must be one of {SHAPINGS}, got {shaping!r}")
     budget = DEFAULT_BUDGET if budget is None else int(budget)
     if budget < 1:
         raise ConfigError(f"budget must be at least 1, got {budget}")
@@ -124,11 +129,19 @@ def fit(
     labels = data.labels
 
     margins: list[np.ndarray] = []
+    rates: list[np.ndarray] = []
+    # One misclassified trace's worth of rate: the shaping term never outweighs more than that.
+    eps = 1.0 / (2.0 * max(data.n_safe, data.n_unsafe, 1))
 
     def objective(P: np.ndarray) -> np.ndarray:
         rob = robustness_matrix(formula, data, P)
+        rate = np.atleast_1d(mcr_from_robustness(rob, labels))
+        rates.append(rate)
         margins.append(np.atleast_1d(margin_from_robustness(rob, labels)))
-        return np.atleast_1d(mcr_from_robustness(rob, labels))
+        if shaping == "hinge":
+            h = np.atleast_1d(hinge_from_robustness(rob, labels))
+            return rate + eps * h / (1.0 + h)
+        return rate
 
     s = settings or BOSettings()
     if method == "bo":
@@ -146,17 +159,13 @@ def fit(
         blocks = _blocks(names, groups)
 
         def objective2(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            rob = robustness_matrix(formula, data, P)
-            return (
-                np.atleast_1d(mcr_from_robustness(rob, labels)),
-                np.atleast_1d(margin_from_robustness(rob, labels)),
-            )
+            seen = objective(P)
+            return seen, margins[-1]
 
-        run, margin_all = block_bo_minimize(
+        run, _ = block_bo_minimize(
             objective2, lo, hi, blocks, budget, n_init, seed=seed, settings=s,
             use_margin=tiebreak == "margin", progress=progress,
         )  # fmt: skip
-        margins.append(margin_all)
         X, y, phase = run.X, run.y, run.phase
         timing = {
             "objective_s": run.objective_s,
@@ -172,6 +181,7 @@ def fit(
         timing = {"objective_s": time.perf_counter() - t0, "model_s": 0.0, "gp_fit_s": 0.0}
         timing["gp_fits"] = 0
     margin = np.concatenate(margins)
+    y = np.concatenate(rates)  # the true rates (the search may have seen shaped values)
 
     best = float(y.min())
     tied = np.flatnonzero(y == best)

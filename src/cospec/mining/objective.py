@@ -20,7 +20,13 @@ import numpy as np
 
 from cospec.traces import SAFE, UNSAFE, TraceSet
 
-__all__ = ["balanced_mcr", "mcr_from_robustness", "margin_from_robustness", "robustness_matrix"]
+__all__ = [
+    "balanced_mcr",
+    "hinge_from_robustness",
+    "mcr_from_robustness",
+    "margin_from_robustness",
+    "robustness_matrix",
+]
 
 # Upper bound on candidates x traces x steps evaluated in one call to the STL engine.
 _CHUNK_ELEMENTS = 4_000_000
@@ -70,6 +76,28 @@ def margin_from_robustness(rob: np.ndarray, labels: np.ndarray) -> np.ndarray | 
     masked = np.where(correct, np.abs(signed), np.inf)
     out = masked.min(axis=1) if masked.shape[1] else np.full(r.shape[0], np.inf)
     out = np.where(np.isinf(out), 0.0, out)
+    return float(out[0]) if single else out
+
+
+def hinge_from_robustness(rob: np.ndarray, labels: np.ndarray) -> np.ndarray | float:
+    """How wrong the misclassified traces are: balanced mean of their |robustness|.
+
+    Per class, the sum of |robustness| over its misclassified traces divided by the class size;
+    averaged over the classes present. 0 exactly when the rate is 0. Continuous in the
+    parameters, so it shows a search which way the next misclassified trace is won back.
+    """
+    r, single = _as_2d(rob)
+    labels = np.asarray(labels)
+    safe = labels == SAFE
+    unsafe = labels == UNSAFE
+    terms = []
+    if safe.any():
+        rs = r[:, safe]
+        terms.append(np.where(rs > 0.0, 0.0, -rs).mean(axis=1))
+    if unsafe.any():
+        ru = r[:, unsafe]
+        terms.append(np.where(ru > 0.0, ru, 0.0).mean(axis=1))
+    out = np.mean(terms, axis=0)
     return float(out[0]) if single else out
 
 
