@@ -70,7 +70,7 @@ def test_mcr_counts_zero_robustness_as_unsafe() -> None:
 def test_hinge_measures_how_wrong_the_misclassified_traces_are() -> None:
     labels = np.array([1, 1, 0, 0], dtype=np.int8)
     rob = np.array([[1.0, 2.0, -1.0, 0.0], [-0.5, 2.0, 3.0, -1.0], [0.0, 1.0, 0.0, 0.0]])
-    np.testing.assert_allclose(hinge_from_robustness(rob, labels), [0.0, 0.5 * (0.25 + 0.75), 0.0])
+    np.testing.assert_allclose(hinge_from_robustness(rob, labels), [0.0, 0.5 * (0.25 + 1.5), 0.0])
 
 
 def test_margin_is_smallest_abs_robustness_of_correct_traces() -> None:
