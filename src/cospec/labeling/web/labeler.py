@@ -90,7 +90,8 @@ class WebLabeler:
 
         def on_change(labels: list[str | None]) -> None:
             given = batch.n_given(labels)
-            if given != shown["given"] and given in (batch.n,) + tuple(range(0, batch.n, 10)):
+            first = shown["given"] < 0
+            if not first and given != shown["given"] and (given == batch.n or given % 10 == 0):
                 out.write(f"cospec: {given} of {batch.n} labelled\n")
                 out.flush()
             shown["given"] = given
