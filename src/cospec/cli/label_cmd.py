@@ -70,7 +70,13 @@ def _serve(args: argparse.Namespace) -> int:
     print(f"cospec: labelling page for {run_dir} ({what})", flush=True)
     print(f"cospec: open {server.url}", flush=True)
     if server.token:
-        print("cospec: every request must carry this token; press Ctrl-C to stop", flush=True)
+        if not server.loopback:
+            print(
+                "cospec: from another machine, use this machine's address in place of "
+                f"{server.url.split('/')[2].rsplit(':', 1)[0]}",
+                flush=True,
+            )
+        print("cospec: every request must carry the token; press Ctrl-C to stop", flush=True)
     else:
         print("cospec: press Ctrl-C to stop", flush=True)
     server.serve_forever()
