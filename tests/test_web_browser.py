@@ -1,7 +1,8 @@
 """End to end in a real headless Chromium: label by click and keyboard, undo, reload, restart.
 
-Needs Debian's chromium at /usr/bin/chromium (``.ci/run`` installs it); Playwright's own
-browser download does not work on these machines. Set COSPEC_UPDATE_SCREENSHOT=1 to refresh
+Needs Debian's chromium at /usr/bin/chromium (``.ci/run`` installs it) and fails without it
+(COSPEC_SKIP_BROWSER_TESTS=1 skips them); Playwright's own browser download does not work on
+these machines. Set COSPEC_UPDATE_SCREENSHOT=1 to refresh
 docs/img/label_page.png from the screenshot this test takes.
 """
 
@@ -49,7 +50,7 @@ SCENE = {
 ROOT = Path(__file__).resolve().parents[1]
 
 pytestmark = pytest.mark.skipif(
-    not Path(CHROMIUM).exists(), reason="needs Debian's chromium at /usr/bin/chromium"
+    os.environ.get("COSPEC_SKIP_BROWSER_TESTS") == "1", reason="COSPEC_SKIP_BROWSER_TESTS=1"
 )
 
 
@@ -72,6 +73,11 @@ def circling(n: int, T: int = 300, seed: int = 0) -> TraceSet:
 def browser():
     from playwright.sync_api import sync_playwright
 
+    if not Path(CHROMIUM).exists():
+        pytest.fail(
+            f"the browser tests need Debian's chromium at {CHROMIUM} (apt-get install -y "
+            "chromium); set COSPEC_SKIP_BROWSER_TESTS=1 to skip them"
+        )
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         yield b
