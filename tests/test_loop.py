@@ -1,0 +1,134 @@
+"""Algorithm 1 end to end on the real half cheetah, with an interruption and a resume."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from cospec.errors import ConfigError
+from cospec.labeling import OracleLabeler
+from cospec.loop import LoopSettings, run
+from cospec.loop.rundir import RunDir
+from cospec.stl import parse
+
+TINY_RL = {
+    "hidden_sizes": (32, 32),
+    "batch_size": 64,
+    "start_steps": 300,
+    "learning_starts": 300,
+}
+
+
+def tiny_settings(**kw) -> LoopSettings:
+    base = dict(
+        case="halfcheetah_velocity",
+        seed=3,
+        max_iterations=2,
+        first_steps=1_200,
+        later_steps=600,
+        rollouts=3,
+        delta=0.9,
+        n_initial_safe=3,
+        n_initial_unsafe=3,
+        fit_budget=16,
+        fit_n_init=8,
+        eval_episodes=2,
+        rl_overrides=TINY_RL,
+    )
+    base.update(kw)
+    return LoopSettings(**base)
+
+
+class CountingLabeler:
+    """The oracle of a stricter limit (a barely moving cheetah already breaks it), counting
+    what it is asked; raises once at ``interrupt_at`` to stand in for Ctrl-C."""
+
+    name = "strict-oracle"
+
+    def __init__(self, interrupt_at: int | None = None):
+        self.oracle = OracleLabeler(parse("G(not(v_x > 0.05))", ["x", "v_x"]))
+        self.asked: list[int] = []
+        self.interrupt_at = interrupt_at
+
+    def label(self, traces, context):
+        if context.iteration == self.interrupt_at:
+            self.interrupt_at = None
+            raise KeyboardInterrupt
+        self.asked.append(context.iteration)
+        return self.oracle.label(traces, context)
+
+
+def test_settings_errors_name_the_field():
+    with pytest.raises(ConfigError, match="first_steps"):
+        tiny_settings(first_steps=0)
+    with pytest.raises(ConfigError, match="delta"):
+        tiny_settings(delta=1.5)
+    with pytest.raises(ConfigError, match="fit_n_init"):
+        tiny_settings(fit_n_init=50)
+    with pytest.raises(ConfigError, match="unknown run setting.*colour"):
+        LoopSettings.from_dict({"case": "circle", "colour": 1})
+
+
+def test_output_directory_must_be_new_or_resumed(tmp_path):
+    (tmp_path / "something").write_text("x")
+    with pytest.raises(ConfigError, match="not empty.*--resume"):
+        run(
+            tiny_settings(), tmp_path, labeler=CountingLabeler(), progress=False, log=lambda m: None
+        )
+    with pytest.raises(ConfigError, match="holds no run"):
+        run(None, tmp_path / "nothing", resume=True, progress=False)
+
+
+@pytest.mark.slow
+def test_two_iterations_interrupted_then_resumed(tmp_path):
+    out = tmp_path / "run"
+    logs: list[str] = []
+    first = CountingLabeler(interrupt_at=2)
+    with pytest.raises(KeyboardInterrupt):
+        run(tiny_settings(), out, labeler=first, progress=False, log=logs.append)
+    rd = RunDir(out)
+    assert first.asked == [1]
+    assert rd.completed_iterations() == [1]
+    # iteration 2 got as far as its rollouts: they wait for labels
+    assert (rd.iteration(2) / "rollouts.npz").exists()
+    assert not (rd.iteration(2) / "labelled.npz").exists()
+    stamp = {p.name: p.stat().st_mtime_ns for p in rd.iteration(1).iterdir() if p.is_file()}
+    agent2 = (rd.iteration(2) / "agent.pt").stat().st_mtime_ns
+
+    second = CountingLabeler()
+    summary = run(None, out, resume=True, labeler=second, progress=False, log=logs.append)
+    assert second.asked == [2]  # iteration 1's labels are never asked again
+    assert {p.name: p.stat().st_mtime_ns for p in rd.iteration(1).iterdir() if p.is_file()} == stamp
+    assert (rd.iteration(2) / "agent.pt").stat().st_mtime_ns == agent2  # not retrained
+    assert any("resuming after iteration 1" in m for m in logs)
+
+    # the summary on disk is the one returned, with the documented fields
+    on_disk = json.loads(rd.summary.read_text())
+    assert on_disk == json.loads(json.dumps(summary))
+    for key in ("case", "preset", "seed", "converged", "iterations", "alpha_per_iteration",
+                "labels_used", "env_steps_total", "wall_time_s", "learned_params",
+                "true_params", "learned_formula", "true_formula", "parameter_error",
+                "mcr_learned", "mcr_true", "methods"):  # fmt: skip
+        assert key in summary, key
+    assert summary["iterations"] == 2
+    assert summary["converged"] is False  # the strict labeller keeps alpha low
+    assert "max_iterations=2" in summary["stop_reason"]
+    assert summary["labels_used"] == 6 + 2 * 3
+    # warm start: iteration 2 continues iteration 1's agent
+    assert summary["env_steps_total"] == 1_200 + 600
+    assert summary["env_steps_final_policy"] == 1_800
+    assert set(summary["learned_params"]) == {"u_max"}
+    assert summary["true_params"] == {"u_max": 3.2096}
+    for method in ("ours", "baseline_unconstrained", "baseline_true_stl"):
+        m = summary["methods"][method]
+        assert np.isfinite(m["episode_return"]) and 0.0 <= m["safe_fraction"] <= 1.0
+        assert m["train_steps"] == 1_800  # the baselines get the same budget as ours
+    # every iteration's data set grows by the labelled rollouts
+    rows = (out / "iterations.csv").read_text().splitlines()
+    assert len(rows) == 3 and rows[0].startswith("iteration,alpha")
+    for name in ("bo_learning_curves.png", "policy_learning_curves.png", "safe_traces.png",
+                 "alpha_per_iteration.png", "tables.md"):  # fmt: skip
+        assert (out / "report" / name).stat().st_size > 0
+    assert "learned" in (out / "report" / "tables.md").read_text()
