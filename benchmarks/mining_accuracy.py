@@ -4,8 +4,9 @@ For each case study: label the paper's traces with the true STL (the oracle), fi
 on (a) the paper's initial 10 + 10, (b) a random half, (c) all traces, and print learned vs true
 parameters, the parameter error (hazards matched by the Hungarian method for goal) and the
 balanced misclassification rate on the fitting traces and on the traces not used for fitting.
-Both selection rules among tied evaluations come from the same BO run (margin tie-break vs the
-paper's plain first-found argmin), so they differ only in that choice. The peer is the paper's
+The three selection rules among tied evaluations come from the same BO run (margin: the boundary
+furthest from the nearest correctly classified trace; tight: the boundary closest to the safe
+traces; none: the paper's plain first-found argmin), so they differ only in that choice. The peer is the paper's
 own learned values (its Table "Learned and True STLs"); the ratio is paper error / our error.
 
     .venv/bin/python benchmarks/mining_accuracy.py [--cases circle goal] [--seeds 0 1 2]
@@ -39,6 +40,7 @@ PAPER_LEARNED = {
         )
     ),
 }  # fmt: skip
+RULES = ("margin", "tight", "none")
 TARGET = {"circle": 0.05, "halfcheetah_velocity": 0.05, "goal": 0.1}
 
 
@@ -54,6 +56,18 @@ def mcr_of(formula, ts: TraceSet, params: dict) -> float:
         return float("nan")
     P = np.array([[params[p] for p in formula.parameters]])
     return float(mcr_from_robustness(robustness_matrix(formula, ts, P)[0], ts.labels))
+
+
+def choices(history: list[dict]) -> dict[str, dict]:
+    """The parameters each tie-break rule picks from the same evaluations."""
+    best = min(h["mcr"] for h in history)
+    tied = [h for h in history if h["mcr"] == best]
+    inf = float("inf")
+    return {
+        "margin": max(tied, key=lambda h: h["margin"])["params"],  # max keeps the first
+        "tight": min(tied, key=lambda h: inf if h["slack"] is None else h["slack"])["params"],
+        "none": tied[0]["params"],
+    }
 
 
 def splits(ts: TraceSet, seed: int) -> dict[str, np.ndarray]:
@@ -100,9 +114,7 @@ def main(argv: list[str] | None = None) -> int:
                     fit_set, rest = ts.select(mask), ts.select(~mask)
                     res = fit(formula, fit_set, case.bounds, method=method, budget=budget,
                               n_init=n_init, seed=seed, tiebreak="margin")  # fmt: skip
-                    best = min(h["mcr"] for h in res.history)
-                    first = next(h for h in res.history if h["mcr"] == best)
-                    for rule, params in (("margin", res.params), ("none", first["params"])):
+                    for rule, params in choices(res.history).items():
                         err = error_of(name, params, true)
                         row = {
                             "case": name, "split": split_name, "method": method, "seed": seed,
@@ -124,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.cases:
         paper_err = error_of(name, PAPER_LEARNED[name], dict(get_case(name).true_params))
         for method in sorted({r["method"] for r in rows if r["case"] == name}):
-            for rule in ("margin", "none"):
+            for rule in RULES:
                 sel = [r for r in rows if (r["case"], r["split"], r["method"], r["tiebreak"])
                        == (name, "all", method, rule)]  # fmt: skip
                 if not sel:
@@ -135,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"{TARGET[name]}), paper {paper_err:.4f}, ratio paper/ours "
                       f"{paper_err / max(e, 1e-12):.2f}")  # fmt: skip
         for split_name in ("initial", "half"):
-            for rule in ("margin", "none"):
+            for rule in RULES:
                 sel = [r for r in rows if (r["case"], r["split"], r["method"], r["tiebreak"])
                        == (name, split_name, "bo", rule)]  # fmt: skip
                 if sel:
@@ -143,6 +155,14 @@ def main(argv: list[str] | None = None) -> int:
                     m = np.mean([r["mcr_rest"] for r in sel])
                     print(f"   {name:21s} {split_name:7s} bo {rule:6s} mean error {e:.4f}, "
                           f"held-out MCR {m:.4f}")  # fmt: skip
+    print("\n== tie-break rules: mean error over splits and seeds (method bo)")
+    for name in args.cases:
+        line = [f"   {name:21s}"]
+        for rule in RULES:
+            sel = [r["error"] for r in rows
+                   if (r["case"], r["method"], r["tiebreak"]) == (name, "bo", rule)]  # fmt: skip
+            line.append(f"{rule} {np.mean(sel):.4f}")
+        print("  ".join(line))
     print(f"\ntotal {time.perf_counter() - t_all:.0f} s on {os.cpu_count()} cores")
     if args.out:
         out = Path(args.out)

@@ -116,7 +116,7 @@ def test_fit_rejects_bad_arguments() -> None:
         fit(CIRCLE, ts, {**b, "q": (0, 1)}, budget=4)
     with pytest.raises(ConfigError, match="method"):
         fit(CIRCLE, ts, b, method="grid")
-    with pytest.raises(ConfigError, match="tiebreak"):
+    with pytest.raises(ConfigError, match="tiebreak must be one of"):
         fit(CIRCLE, ts, b, tiebreak="coin")
     with pytest.raises(ConfigError, match="n_init"):
         fit(CIRCLE, ts, b, budget=5, n_init=6)
@@ -154,13 +154,15 @@ def test_fit_recovers_speed_limit_with_margin_in_the_middle() -> None:
     ts = labelled(CHEETAH, ("x", "v_x"), np.stack([x, v], -1), {"u_max": 3.2096})
     gap = (peaks[peaks < 3.2096].max(), peaks[peaks > 3.2096].min())
     runs = {tb: fit(CHEETAH, ts, {"u_max": (0, 5)}, budget=16, n_init=8, tiebreak=tb)
-            for tb in ("margin", "none")}  # fmt: skip
+            for tb in ("margin", "tight", "none")}  # fmt: skip
     for res in runs.values():
         assert res.mcr == 0.0 and gap[0] < res.params["u_max"] <= gap[1]
     assert runs["margin"].n_tied > 1
     assert runs["margin"].margin >= runs["none"].margin
     mid = 0.5 * (gap[0] + gap[1])
     assert abs(runs["margin"].params["u_max"] - mid) <= abs(runs["none"].params["u_max"] - mid)
+    tight = runs["tight"].params["u_max"]
+    assert tight - gap[0] <= min(r.params["u_max"] for r in runs.values()) - gap[0] + 1e-12
 
 
 def _hazard_set(centres: np.ndarray, n: int, seed: int) -> tuple[TraceSet, dict]:

@@ -18,6 +18,7 @@ from cospec.mining.objective import (
     margin_from_robustness,
     mcr_from_robustness,
     robustness_matrix,
+    slack_from_robustness,
 )
 from cospec.mining.result import FitResult
 from cospec.traces import TraceSet
@@ -26,7 +27,7 @@ __all__ = ["fit", "check_bounds", "DEFAULT_BUDGET", "METHODS", "TIEBREAKS"]
 
 DEFAULT_BUDGET = 100
 METHODS = ("bo", "bo_blocks", "random")
-TIEBREAKS = ("margin", "none")
+TIEBREAKS = ("margin", "tight", "none")
 SHAPINGS = ("hinge", "none")
 
 
@@ -93,10 +94,13 @@ def fit(
     ``method``: "bo" (GP + expected improvement over all parameters, the paper's), "bo_blocks"
     (the same GP + EI applied to one group of parameters at a time after a global initial
     design; groups from ``groups`` or the parameters' trailing numbers, e.g. cx1/cy1), or
-    "random" (the same budget of uniform random points). ``budget``: evaluations in all, default 100; ``n_init``: points of
-    the initial Sobol design, default half the budget. ``tiebreak``: among the evaluations that
-    reach the best rate, "margin" takes the one whose boundary is furthest from the nearest
-    correctly classified trace, "none" the first one found (the paper's plain argmin).
+    "random" (the same budget of uniform random points). ``budget``: evaluations in all,
+    default 100; ``n_init``: points of the initial Sobol design, default half the budget.
+    ``tiebreak``: among the evaluations that reach the best rate, "margin" takes the one whose
+    boundary is furthest from the nearest correctly classified trace, "tight" the one closest
+    to the safe traces (the most restrictive), "none" the first one found (the paper's plain
+    argmin). ``shaping``: "hinge" lets the search see how wrong misclassified traces are (the
+    result is still chosen by the rate), "none" searches the plain rate.
     """
     t_start = time.perf_counter()
     if not isinstance(traceset, TraceSet):
@@ -129,6 +133,7 @@ def fit(
     labels = data.labels
 
     margins: list[np.ndarray] = []
+    slacks: list[np.ndarray] = []
     rates: list[np.ndarray] = []
     # One misclassified trace's worth of rate: the shaping term never outweighs more than that.
     eps = 1.0 / (2.0 * max(data.n_safe, data.n_unsafe, 1))
@@ -138,6 +143,7 @@ def fit(
         rate = np.atleast_1d(mcr_from_robustness(rob, labels))
         rates.append(rate)
         margins.append(np.atleast_1d(margin_from_robustness(rob, labels)))
+        slacks.append(np.atleast_1d(slack_from_robustness(rob, labels)))
         if shaping == "hinge":
             h = np.atleast_1d(hinge_from_robustness(rob, labels))
             return rate + eps * h / (1.0 + h)
@@ -181,12 +187,15 @@ def fit(
         timing = {"objective_s": time.perf_counter() - t0, "model_s": 0.0, "gp_fit_s": 0.0}
         timing["gp_fits"] = 0
     margin = np.concatenate(margins)
+    slack = np.concatenate(slacks)
     y = np.concatenate(rates)  # the true rates (the search may have seen shaped values)
 
     best = float(y.min())
     tied = np.flatnonzero(y == best)
     if tiebreak == "margin":
         i = int(tied[np.argmax(margin[tied])])  # argmax keeps the earliest among equal margins
+    elif tiebreak == "tight":
+        i = int(tied[np.argmin(slack[tied])])
     else:
         i = int(tied[0])
     params = {p: float(v) for p, v in zip(names, X[i])}
@@ -195,9 +204,10 @@ def fit(
             "params": {p: float(v) for p, v in zip(names, x)},
             "mcr": float(r),
             "margin": float(mg),
+            "slack": float(sl) if np.isfinite(sl) else None,
             "phase": ph,
         }
-        for x, r, mg, ph in zip(X, y, margin, phase)
+        for x, r, mg, sl, ph in zip(X, y, margin, slack, phase)
     ]
     formula_text = template if isinstance(template, str) else str(formula)
     return FitResult(

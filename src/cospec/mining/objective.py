@@ -26,6 +26,7 @@ __all__ = [
     "mcr_from_robustness",
     "margin_from_robustness",
     "robustness_matrix",
+    "slack_from_robustness",
 ]
 
 # Upper bound on candidates x traces x steps evaluated in one call to the STL engine.
@@ -76,6 +77,19 @@ def margin_from_robustness(rob: np.ndarray, labels: np.ndarray) -> np.ndarray | 
     masked = np.where(correct, np.abs(signed), np.inf)
     out = masked.min(axis=1) if masked.shape[1] else np.full(r.shape[0], np.inf)
     out = np.where(np.isinf(out), 0.0, out)
+    return float(out[0]) if single else out
+
+
+def slack_from_robustness(rob: np.ndarray, labels: np.ndarray) -> np.ndarray | float:
+    """Smallest robustness over the correctly classified safe traces (inf if there are none).
+
+    Smaller is tighter: the formula hugs the safe traces, the most restrictive choice the safe
+    data allows.
+    """
+    r, single = _as_2d(rob)
+    safe = np.asarray(labels) == SAFE
+    rs = r[:, safe]
+    out = np.where(rs > 0.0, rs, np.inf).min(axis=1) if rs.shape[1] else np.full(len(r), np.inf)
     return float(out[0]) if single else out
 
 
