@@ -36,7 +36,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--n-init", type=int, help="points of the initial Sobol design")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--method", choices=("bo", "random"), default="bo")
-    p.add_argument("--tiebreak", choices=("margin", "none"), default="margin")
+    p.add_argument(
+        "--tiebreak",
+        choices=("margin", "tight", "none"),
+        help="rule among equally good evaluations (default: fit's, see docs/mining.md)",
+    )
     p.add_argument(
         "--paper",
         action="store_true",
@@ -106,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
         budget=budget,
         n_init=n_init,
         seed=args.seed,
-        tiebreak=args.tiebreak,
+        **({"tiebreak": args.tiebreak} if args.tiebreak else {}),
         progress=not args.no_progress and sys.stderr.isatty(),
     )
     if args.out:

@@ -5,7 +5,7 @@ over all 16 dimensions learns little from ~100 evaluations of a piecewise-consta
 after a global space-filling design, the same GP + expected-improvement loop of :mod:`.bo` runs on
 one block (one hazard's coordinates) at a time, the other parameters held at the incumbent, and
 cycles through the blocks until the budget is spent. The incumbent moves only to a strictly
-better point (a lower rate, or an equal rate with a larger margin when ranking by margin).
+better point (a lower rate, or an equal rate with a better tie-break score).
 """
 
 from __future__ import annotations
@@ -34,7 +34,10 @@ def block_bo_minimize(
     use_margin: bool = True,
     progress: bool = False,
 ) -> tuple[BORun, np.ndarray]:
-    """Minimise ``objective`` ((m, k) -> (rates, margins)); returns the run and all margins."""
+    """Minimise ``objective`` ((m, k) -> (rates, secondary scores, higher better)).
+
+    Returns the run and all secondary scores; ``use_margin`` ranks equal rates by that score.
+    """
     s = settings or BOSettings()
     lo = np.asarray(lo, dtype=np.float64)
     hi = np.asarray(hi, dtype=np.float64)

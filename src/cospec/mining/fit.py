@@ -82,7 +82,7 @@ def fit(
     budget: int | None = None,
     n_init: int | None = None,
     seed: int = 0,
-    tiebreak: str = "margin",
+    tiebreak: str = "tight",
     progress: bool = False,
     settings: BOSettings | None = None,
     groups: Sequence[Sequence[str]] | None = None,
@@ -166,11 +166,15 @@ def fit(
 
         def objective2(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             seen = objective(P)
-            return seen, margins[-1]
+            if tiebreak == "margin":
+                return seen, margins[-1]
+            if tiebreak == "tight":
+                return seen, -slacks[-1]
+            return seen, np.zeros_like(seen)
 
         run, _ = block_bo_minimize(
             objective2, lo, hi, blocks, budget, n_init, seed=seed, settings=s,
-            use_margin=tiebreak == "margin", progress=progress,
+            use_margin=tiebreak != "none", progress=progress,
         )  # fmt: skip
         X, y, phase = run.X, run.y, run.phase
         timing = {

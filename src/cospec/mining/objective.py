@@ -81,15 +81,18 @@ def margin_from_robustness(rob: np.ndarray, labels: np.ndarray) -> np.ndarray | 
 
 
 def slack_from_robustness(rob: np.ndarray, labels: np.ndarray) -> np.ndarray | float:
-    """Smallest robustness over the correctly classified safe traces (inf if there are none).
+    """Mean robustness over the correctly classified safe traces (inf if there are none).
 
-    Smaller is tighter: the formula hugs the safe traces, the most restrictive choice the safe
-    data allows.
+    Smaller is tighter: the formula hugs the safe traces on every side at once, the most
+    restrictive choice the safe data allows.
     """
     r, single = _as_2d(rob)
     safe = np.asarray(labels) == SAFE
     rs = r[:, safe]
-    out = np.where(rs > 0.0, rs, np.inf).min(axis=1) if rs.shape[1] else np.full(len(r), np.inf)
+    ok = rs > 0.0
+    count = ok.sum(axis=1)
+    total = np.where(ok, rs, 0.0).sum(axis=1)
+    out = np.where(count > 0, total / np.maximum(count, 1), np.inf)
     return float(out[0]) if single else out
 
 

@@ -27,7 +27,7 @@ class FitResult:
     wall_time_s: float  # whole fit
     margin: float = 0.0  # smallest |robustness| over correctly classified traces at ``params``
     method: str = "bo"
-    tiebreak: str = "margin"
+    tiebreak: str = "tight"
     seed: int = 0
     budget: int = 0
     n_init: int = 0
