@@ -98,8 +98,12 @@ def run_omnisafe(steps: int, start: int, spe: int, threads: int) -> dict:
         raise RuntimeError(f"OmniSafe run failed:\n{res.stderr[-3000:]}")
     data = json.loads(res.stdout.strip().splitlines()[-1])
     learning = [r for r in data["rows"] if int(float(r["TotalEnvSteps"])) - spe >= start]
-    fps = [float(r["Time/FPS"]) for r in learning]
-    return {"steps_per_s": sum(fps) / len(fps), "epochs": len(fps), "wall_s": data["wall"]}
+    seconds = sum(float(r["Time/Epoch"]) for r in learning)  # total steps / total time
+    return {
+        "steps_per_s": spe * len(learning) / seconds,
+        "epochs": len(learning),
+        "wall_s": data["wall"],
+    }
 
 
 def run_cospec(steps: int, start: int, spe: int, threads: int, fast_reset: bool) -> dict:
@@ -126,8 +130,12 @@ def run_cospec(steps: int, start: int, spe: int, threads: int, fast_reset: bool)
         raise RuntimeError(f"cospec run failed:\n{res.stderr[-3000:]}")
     data = json.loads(res.stdout.strip().splitlines()[-1])
     learning = [r for r in data["rows"] if int(r["env_steps"]) - spe >= start]
-    fps = [float(r["steps_per_s"]) for r in learning]
-    return {"steps_per_s": sum(fps) / len(fps), "epochs": len(fps), "wall_s": data["wall"]}
+    seconds = sum(spe / float(r["steps_per_s"]) for r in learning)  # total steps / total time
+    return {
+        "steps_per_s": spe * len(learning) / seconds,
+        "epochs": len(learning),
+        "wall_s": data["wall"],
+    }
 
 
 def main() -> None:
