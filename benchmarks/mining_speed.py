@@ -7,8 +7,8 @@ acquisition optimisation) separately, for:
 
 - cospec: batched numpy robustness; each GP warm-started from the previous step's
   hyper-parameters, which are re-optimised every 5 steps;
-- the plain loop (peer for the BO machinery): hyper-parameters fitted from scratch every step,
-  as in MEASUREMENTS.md;
+- the plain loop (peer for the BO machinery): BoTorch's defaults, hyper-parameters fitted from
+  scratch every step and L-BFGS iterations uncapped, as in MEASUREMENTS.md;
 - rtamt (peer for the objective, as the paper's scripts evaluate it): one trace at a time;
   timed on a sample of traces and candidates and scaled to the fit's 100 x 500 evaluations.
 
@@ -93,7 +93,14 @@ def main(argv: list[str] | None = None) -> int:
           f"{os.cpu_count()} cores", flush=True)  # fmt: skip
     runs = {"cospec": BOSettings(torch_threads=args.threads)}
     if not args.skip_plain:
-        runs["plain loop"] = BOSettings(torch_threads=args.threads, warm_start=False, refit_every=1)
+        runs["plain loop"] = BOSettings(
+            torch_threads=args.threads,
+            warm_start=False,
+            refit_every=1,
+            gp_maxiter=15000,  # scipy's L-BFGS default, as fit_gpytorch_mll runs it
+            acq_maxiter=200,  # optimize_acqf's default
+            local_frac=0.0,
+        )
     timings = {}
     for label, settings in runs.items():
         res = fit(case.template_formula(), ts, case.bounds, budget=args.budget,
