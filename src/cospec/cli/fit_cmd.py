@@ -35,7 +35,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--budget", type=int, help="objective evaluations in all")
     p.add_argument("--n-init", type=int, help="points of the initial Sobol design")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--method", choices=("bo", "random"), default="bo")
+    p.add_argument("--method", choices=("bo", "bo_blocks", "random"), default="bo")
     p.add_argument(
         "--tiebreak",
         choices=("margin", "tight", "none"),
