@@ -48,6 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rollouts", type=int, default=None, help="rollouts labelled per iteration")
     p.add_argument("--eval-episodes", type=int, default=None,
                    help="final rollouts per method for return, cost and safe fraction")  # fmt: skip
+    p.add_argument("--animate", type=int, default=None, metavar="N", dest="animate_every",
+                   help="render every N-th step of each rollout into a GIF for the labelling page")  # fmt: skip
     p.add_argument("--initial-traces", default=None,
                    help="a labelled trace set (.npz) to start from instead of generated traces")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -94,6 +96,7 @@ def run_command(args: argparse.Namespace) -> int:
             rollouts=args.rollouts,
             eval_episodes=args.eval_episodes,
             initial_traces=args.initial_traces,
+            animate_every=args.animate_every,
         )
         out = (
             args.out

@@ -195,7 +195,15 @@ class Run:
             self.settings.rollouts,
             formulas=formulas,
             seed=self.settings.seed * ROLLOUT_SEED + 1_000 * k,
+            render_every=self.settings.animate_every,
         )
+        if res.frames:
+            from cospec.labeling import write_animation
+            from cospec.labeling.store import animation_path, label_dir_for
+
+            folder = label_dir_for(self.rd.root, k)
+            for i, frames in enumerate(res.frames):
+                write_animation(frames, animation_path(folder, i))
         traces = _with_iteration(res.traces, k, policy="ours")
         info = {
             "returns": res.returns.tolist(),
@@ -376,8 +384,6 @@ def run(
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Run (or resume) Algorithm 1 and its baselines in ``out_dir``; returns the summary."""
-    from cospec.loop.summary import build_summary
-
     rd = RunDir(out_dir)
     if resume:
         if not rd.settings.exists():
@@ -390,6 +396,18 @@ def run(
         raise ConfigError("settings are required for a new run")
     r = Run(settings, out_dir, labeler=labeler, progress=progress, log=log)
     r.prepare(resume)
+    if hasattr(r.labeler, "start"):  # a web page: say where it is before the first training
+        r.labeler.start(rd.root)
+    try:
+        return _run(r, settings, rd, log)
+    finally:
+        if hasattr(r.labeler, "close"):
+            r.labeler.close()
+
+
+def _run(r: Run, settings: LoopSettings, rd: RunDir, log) -> dict[str, Any]:
+    from cospec.loop.summary import build_summary
+
     records, dataset = r.iterate()
     if not records:
         raise ConfigError(

@@ -43,6 +43,7 @@ class LoopSettings:
     fit_budget: int = 100  # objective evaluations of each upper-level fit
     fit_n_init: int = 50  # of which initial Sobol points
     eval_episodes: int = 50  # final rollouts per method for return, cost and safe fraction
+    animate_every: int = 0  # >0: render every n-th step of each rollout into a GIF for labellers
     rl_overrides: dict[str, Any] = field(default_factory=dict)  # TD3Config fields to change
 
     def __post_init__(self) -> None:
@@ -57,6 +58,10 @@ class LoopSettings:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
+        if not isinstance(self.animate_every, int) or self.animate_every < 0:
+            raise ConfigError(
+                f"animate_every must be a non-negative integer, got {self.animate_every!r}"
+            )
         if not isinstance(self.later_steps, int) or self.later_steps < 0:
             raise ConfigError(
                 f"later_steps must be a non-negative integer, got {self.later_steps!r}"
