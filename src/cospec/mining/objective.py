@@ -14,6 +14,7 @@ Imports numpy only (and ``cospec.stl`` for robustness).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -125,7 +126,7 @@ def robustness_matrix(formula: Any, traceset: TraceSet, params: Any = None) -> n
     """
     from cospec import stl
 
-    if params is None or isinstance(params, dict):
+    if params is None or isinstance(params, Mapping):
         return np.asarray(
             stl.robustness(formula, traceset.traces, params=params, lengths=traceset.lengths),
             dtype=np.float64,
