@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"margin   {result.margin:.4g}   ({result.n_tied} evaluations tied at the best rate)")
     for name, v in result.params.items():
         line = f"  {name:>10} = {v: .4f}"
-        if case is not None and not args.template and name in case.true_params:
+        if case is not None and not args.template and name in (case.true_params or {}):
             line += f"   (true {case.true_params[name]: .4f})"
         print(line)
     t = result.timing
