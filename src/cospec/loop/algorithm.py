@@ -141,6 +141,7 @@ class Run:
             self.template,
             dataset,
             self.case.bounds,
+            method=s.fit_method,
             budget=s.fit_budget,
             n_init=s.fit_n_init,
             seed=s.seed * FIT_SEED + k,

@@ -9,6 +9,10 @@ from typing import Any
 from cospec.errors import ConfigError
 
 PRESETS = ("quick", "paper")
+FIT_METHODS = ("bo", "bo_blocks", "random")
+# The goal template's eight hazards are interchangeable parts: GP + EI over one hazard at a time
+# reaches a much lower rate than over all 16 coordinates at once (docs/mining.md).
+FIT_METHOD_BY_CASE = {"goal": "bo_blocks"}
 
 # Training steps per outer iteration for the CPU preset: iteration 1 trains from scratch, later
 # iterations continue the same agent (warm start). Sized from MEASUREMENTS.md: plain TD3 leaves
@@ -42,6 +46,7 @@ class LoopSettings:
     initial_traces: str | None = None  # a labelled TraceSet (.npz) to start from instead
     fit_budget: int = 100  # objective evaluations of each upper-level fit
     fit_n_init: int = 50  # of which initial Sobol points
+    fit_method: str = "bo"  # upper-level optimiser: bo (the paper's GP + EI) | bo_blocks | random
     eval_episodes: int = 50  # final rollouts per method for return, cost and safe fraction
     animate_every: int = 0  # >0: render every n-th step of each rollout into a GIF for labellers
     rl_overrides: dict[str, Any] = field(default_factory=dict)  # TD3Config fields to change
@@ -68,6 +73,10 @@ class LoopSettings:
             )
         if not 0.0 < self.delta <= 1.0:
             raise ConfigError(f"delta must be in (0, 1], got {self.delta!r}")
+        if self.fit_method not in FIT_METHODS:
+            raise ConfigError(
+                f"fit_method must be one of {', '.join(FIT_METHODS)}, got {self.fit_method!r}"
+            )
         if self.fit_n_init > self.fit_budget:
             raise ConfigError(
                 f"fit_n_init ({self.fit_n_init}) must not exceed fit_budget ({self.fit_budget})"
@@ -105,6 +114,7 @@ def settings_for(case: Any, preset: str = "quick", **overrides: Any) -> LoopSett
         "delta": float(case.delta),
         "fit_budget": int(case.fit_budget),
         "fit_n_init": int(case.fit_n_init),
+        "fit_method": FIT_METHOD_BY_CASE.get(case.name, "bo"),
         "max_iterations": 20 if preset == "paper" else 8,
         "eval_episodes": int(case.rollouts_per_iteration),
     }
