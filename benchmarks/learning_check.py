@@ -1,10 +1,10 @@
 """Does the constraint bite? Short runs of TD3, TD3Lag (true formula), TD3Lag (wrong formula).
 
 For each case: plain TD3 (baseline 1), TD3-Lagrangian with the case's true formula (baseline 2)
-and TD3-Lagrangian with a deliberately wrong, too lax formula (its limit far from the truth).
-Prints the deterministic evaluation return and the true-constraint cost (violating steps per
-episode, and the fraction of episodes with any violation) of each. The true formula should cut
-the true cost well below TD3's; the lax formula should not.
+and TD3-Lagrangian with a deliberately wrong formula (limits far from the true ones). Prints the
+deterministic evaluation return and the true-constraint cost (violating steps per episode, and
+the fraction of episodes with any violation) of each. The true formula should cut the true cost
+well below TD3's; the wrong one should not, whether or not it binds.
 
     .venv/bin/python benchmarks/learning_check.py [--cases halfcheetah_velocity,circle]
         [--steps N] [--jobs 2] [--out benchmarks/out/learning_check]
@@ -23,7 +23,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# deliberately wrong formulas: limits well outside the true ones, so they rarely bind
+# deliberately wrong formulas: limits well outside the true ones
 WRONG = {
     "halfcheetah_velocity": "G(not(v_x > 8.0))",
     "circle": "G(not((x < -3.0) or (x > 3.0)))",
