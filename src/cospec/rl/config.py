@@ -143,6 +143,7 @@ _PAPER_STEPS = {  # case name -> (total steps, steps per epoch)
 
 # Quick CPU runs: large enough that plain TD3 breaks the true constraint (MEASUREMENTS.md).
 _QUICK_STEPS = {
+    # measured (128x128): at 30k steps plain TD3 is outside the true band 346 of 500 steps
     "circle": (40_000, 500),
     "goal": (60_000, 1000),
     # measured (128x128): plain TD3 first breaks v_x <= 3.2096 at ~15k steps, 100-160 of 1000
