@@ -170,7 +170,7 @@ class Run:
         done = agent.total_steps if agent is not None else 0
         remaining = max(0, target - done)
         agent = train(
-            self.case,
+            self.settings.case,  # the name, or a YAML path: what the agent keeps to rebuild its env
             formula,
             remaining,
             self.rl_config if agent is None else None,

@@ -210,6 +210,7 @@ def quick_config(case: Any = None) -> TD3Config:
     total, spe = _case_steps(case, _QUICK_STEPS, (50_000, 1000))
     return TD3Config(
         hidden_sizes=(128, 128),  # about half the update time of 256x256 on one CPU thread
+        torch_threads=1,  # as fast as 2 at this size, and no oversubscription beside other jobs
         actor_lr=3e-4,
         critic_lr=1e-3,
         gamma=0.99,

@@ -50,10 +50,28 @@ def make_env(case_or_env: Any, seed: int = 0, **overrides: Any) -> tuple[Any, An
     return make(case, seed=seed, **overrides), case
 
 
+def case_ref(case_or_env: Any, case: Any) -> str | None:
+    """How an agent names its case so it can rebuild the env: the name, or a YAML file's path."""
+    if case is None:
+        return None
+    if isinstance(case_or_env, (str, os.PathLike)) and str(case_or_env).endswith((".yaml", ".yml")):
+        return os.path.abspath(os.fspath(case_or_env))
+    return case.name
+
+
 def new_agent(
-    env: Any, case: Any, formula: Any, config: TD3Config, seed: int, algo: str | None = None
+    env: Any,
+    case: Any,
+    formula: Any,
+    config: TD3Config,
+    seed: int,
+    algo: str | None = None,
+    ref: str | None = None,
 ) -> Agent:
-    """A fresh agent sized for `env` (td3 when formula is None unless algo says otherwise)."""
+    """A fresh agent sized for `env` (td3 when formula is None unless algo says otherwise).
+
+    ``ref``: how the agent names its case (default the case's name; a YAML path for custom cases).
+    """
     algo = algo or ("td3" if formula is None else "td3lag")
     if case is not None:
         signals = tuple(case.signals)
@@ -73,7 +91,7 @@ def new_agent(
         algo=algo,
         formula=formula,
         seed=seed,
-        case=None if case is None else case.name,
+        case=ref or (None if case is None else case.name),
     )
 
 
@@ -203,7 +221,7 @@ def train(
     else:
         env, case = make_env(case_or_env, seed=seed if agent is None else agent.seed)
     if agent is None:
-        agent = new_agent(env, case, formula, config, seed)
+        agent = new_agent(env, case, formula, config, seed, ref=case_ref(case_or_env, case))
     else:
         if config is not None and config is not agent.config:
             agent.apply_config(config)
