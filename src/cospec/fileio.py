@@ -42,22 +42,30 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], Any]
     return path
 
 
-def _json_default(o: Any) -> Any:
+def write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically."""
+    return atomic_write(path, lambda f: f.write(data))
+
+
+def write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    return write_bytes(path, text.encode("utf-8"))
+
+
+def json_default(o: Any) -> Any:
+    """``json.dumps`` default for numpy numbers and arrays, and paths."""
     if isinstance(o, np.generic):
         return o.item()
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, Path):
         return str(o)
-    if isinstance(o, tuple):
-        return list(o)
     raise TypeError(f"value of type {type(o).__name__} is not JSON-serialisable")
 
 
-def write_json(path: str | os.PathLike[str], data: Any) -> Path:
+def write_json(path: str | os.PathLike[str], data: Any, indent: int = 2) -> Path:
     """Write ``data`` as indented JSON, atomically (numpy numbers and arrays allowed)."""
-    text = json.dumps(data, indent=2, default=_json_default, allow_nan=True) + "\n"
-    return atomic_write(path, lambda f: f.write(text.encode()))
+    return write_text(path, json.dumps(data, indent=indent, default=json_default) + "\n")
 
 
 def read_json(path: str | os.PathLike[str]) -> Any:

@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from cospec.fileio import atomic_write, json_default, write_json
 
 __all__ = ["TraceSet", "load_paper_traces", "SAFE", "UNSAFE", "UNLABELLED"]
 
@@ -324,7 +325,7 @@ class TraceSet:
         """Write ``path`` (.npz added if missing) and its .json sidecar atomically."""
         npz_path = _npz_path(path)
         npz_path.parent.mkdir(parents=True, exist_ok=True)
-        prov_json = json.dumps(self.provenance, default=_json_default)
+        prov_json = json.dumps(self.provenance, default=json_default)
         payload = {
             "format": np.array(f"{FORMAT}/{FORMAT_VERSION}"),
             "signals": np.array(self.signals, dtype=str),
@@ -334,11 +335,8 @@ class TraceSet:
             "provenance": np.array(prov_json),
         }
         side = {**self.summary(), "data": npz_path.name, "provenance": self.provenance}
-        _atomic_write(npz_path, lambda f: np.savez_compressed(f, **payload))
-        _atomic_write(
-            npz_path.with_suffix(".json"),
-            lambda f: f.write(json.dumps(side, indent=1, default=_json_default).encode()),
-        )
+        atomic_write(npz_path, lambda f: np.savez_compressed(f, **payload))
+        write_json(npz_path.with_suffix(".json"), side, indent=1)
         return npz_path
 
     @classmethod
@@ -380,36 +378,9 @@ class TraceSet:
             raise ValueError(f"{npz_path}: {exc}") from exc
 
 
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"provenance value of type {type(o).__name__} is not JSON-serialisable")
-
-
 def _npz_path(path: str | os.PathLike[str]) -> Path:
     p = Path(path)
     return p if p.suffix == ".npz" else p.with_name(p.name + ".npz")
-
-
-def _atomic_write(path: Path, write: Any) -> None:
-    """Write through ``write(fileobj)`` to a temp file beside ``path``, then rename over it."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 def load_paper_traces(path: str | os.PathLike[str], source: str = "paper") -> TraceSet:

@@ -106,15 +106,21 @@ class _CsvImporter:
                 self.reported.add(p)
                 self.warn.write(f"cospec: {p}\n")
                 self.warn.flush()
+        current = self.batch.labels()
         if self.seen is None:
             # first look: take every cell that differs from the log (e.g. written before a crash)
-            current = self.batch.labels()
             changed = {i: v for i, v in cells.items() if v is not None and v != current[i]}
+            self.seen = {}
         else:
-            changed = {i: v for i, v in cells.items() if v is not None and self.seen.get(i) != v}
+            changed = {
+                i: v
+                for i, v in cells.items()
+                if v is not None and self.seen.get(i) != v and v != current[i]
+            }
         for i, value in sorted(changed.items()):
             self.batch.give(i, value, self.labeller)
-        self.seen = cells
+        # a read in the middle of an editor's save may miss rows: remember cells, never forget
+        self.seen.update(cells)
 
 
 class FolderLabeler:

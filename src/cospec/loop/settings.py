@@ -19,7 +19,7 @@ FIT_METHOD_BY_CASE = {"goal": "bo_blocks"}
 # the safe set after ~25k steps (half cheetah) / ~20k (circle), so the first run is long enough
 # that the task is not trivially safe.
 QUICK_STEPS = {
-    "halfcheetah_velocity": (40_000, 15_000),
+    "halfcheetah_velocity": (40_000, 10_000),
     "circle": (50_000, 20_000),
     "goal": (60_000, 20_000),
 }

@@ -150,6 +150,10 @@ _QUICK_STEPS = {
     # steps per episode from ~23k on
     "halfcheetah_velocity": (40_000, 1000),
 }
+# Hidden sizes of the quick preset where 128x128 is not the best choice. Measured on half cheetah
+# (G(not(v_x > 3.0)), lambda lr 0.02, 20 deterministic rollouts scored by the true limit): 64x64
+# is 1.4x faster and at 40k steps 100% safe with return 938, where 128x128 is 100% safe with 150.
+_QUICK_HIDDEN = {"halfcheetah_velocity": (64, 64)}
 
 
 def _case_name(case: Any) -> str | None:
@@ -209,7 +213,8 @@ def quick_config(case: Any = None) -> TD3Config:
     """Small CPU runs (minutes) that still learn a policy that meets or breaks the limit."""
     total, spe = _case_steps(case, _QUICK_STEPS, (50_000, 1000))
     return TD3Config(
-        hidden_sizes=(128, 128),  # about half the update time of 256x256 on one CPU thread
+        # about half the update time of 256x256 on one CPU thread
+        hidden_sizes=_QUICK_HIDDEN.get(_case_name(case), (128, 128)),
         torch_threads=1,  # as fast as 2 at this size, and no oversubscription beside other jobs
         actor_lr=3e-4,
         critic_lr=1e-3,
@@ -224,7 +229,9 @@ def quick_config(case: Any = None) -> TD3Config:
         noise_clip=0.5,
         cost_limit=0.0,
         lambda_init=0.001,
-        lambda_lr=2e-3,
+        # with cost limit 0 the multiplier only grows; at 2e-3 it reached ~90 after 55k steps and
+        # the policy still broke the limit, at 2e-2 half cheetah was safe by 40k (see above)
+        lambda_lr=2e-2,
         lambda_optimizer="adam",
         lambda_warmup_steps=0,
         cost_window=5,

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import csv
 import io
-import os
 from pathlib import Path
 from typing import Any
+
+from cospec.fileio import write_text
 
 COLUMNS = (
     "epoch",
@@ -59,9 +60,7 @@ class MetricsWriter:
         writer = csv.DictWriter(buf, fieldnames=COLUMNS)
         writer.writeheader()
         writer.writerows(self.rows)
-        tmp = self.path.with_suffix(".csv.tmp")
-        tmp.write_text(buf.getvalue())
-        os.replace(tmp, self.path)
+        write_text(self.path, buf.getvalue())
         if self._tb is not None:
             step = int(row["env_steps"])
             for key in COLUMNS[3:]:

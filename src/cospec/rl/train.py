@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from pathlib import Path
@@ -12,6 +11,7 @@ import numpy as np
 import torch
 
 from cospec.errors import ConfigError
+from cospec.fileio import write_json
 from cospec.rl.buffer import formula_costs
 from cospec.rl.config import TD3Config
 from cospec.rl.metrics import MetricsWriter
@@ -179,12 +179,6 @@ def _epoch_row(agent: Agent, wall: float, rate: float) -> dict[str, Any]:
     return row
 
 
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    os.replace(tmp, path)
-
-
 def train(
     case_or_env: Any,
     formula: Any,
@@ -242,7 +236,7 @@ def train(
     ckpt = out / CHECKPOINT_NAME if out is not None else None
     writer = MetricsWriter(out)
     if out is not None:
-        _write_json(
+        write_json(
             out / "train_config.json",
             {
                 "algo": agent.algo,
