@@ -1,0 +1,71 @@
+"""The ``cospec`` command: sub-commands, the STL demo command, and one-line errors."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cospec.cli import main
+
+PAPER = Path(__file__).resolve().parents[2] / "shared" / "data" / "paper_initial_traces"
+
+
+def test_help_lists_every_command(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    for name in ("stl", "fit", "train", "run", "baseline", "report", "label", "demo"):
+        assert name in out
+
+
+def test_stl_eval_prints_one_robustness_per_trace(tmp_path, capsys):
+    traces = np.zeros((3, 5, 2))
+    traces[1, 2, 0] = 2.0  # leaves the band
+    traces[2, :, 0] = -0.5
+    path = tmp_path / "t.npz"
+    np.savez(path, traces=traces)
+    code = main(["stl", "eval", "G(not((x < a) or (x > b)))", "--signals", "x,y",
+                 "--traces", str(path), "--set", "a=-1", "--set", "b=1", "--json"])  # fmt: skip
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["robustness"] == [1.0, -1.0, 0.5]
+    assert out["satisfied"] == 2
+    assert out["formula"] == "G(not((x < -1.0) or (x > 1.0)))"
+
+
+def test_stl_eval_on_the_paper_traces(capsys):
+    if not PAPER.exists():
+        pytest.skip("paper traces not available")
+    code = main(["stl", "eval", "G(not((x < -1.2) or (x > 1.0)))", "--signals", "x,y",
+                 "--traces", str(PAPER / "circle.npz")])  # fmt: skip
+    assert code == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("formula: ")
+    assert lines[-1].endswith("of 400 traces satisfy the formula")
+    assert any(line.strip().startswith("safe[0]") for line in lines)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["stl", "eval", "G(x <", "--signals", "x", "--traces", "{npz}"], "column 6"),
+        (["stl", "eval", "G(x < a)", "--signals", "x", "--traces", "{npz}", "--set", "a"],
+         "--set expects NAME=VALUE"),
+        (["stl", "eval", "G(x < a)", "--signals", "x", "--traces", "{npz}"], "unbound parameter"),
+        (["stl", "eval", "G(x < 1)", "--signals", "x", "--traces", "missing.npz"], "no such trace file"),
+        (["run", "nonexistent"], "unknown case 'nonexistent'; known cases: circle"),
+        (["run"], "give a CASE"),
+        (["run", "circle", "--resume", "{tmp}"], "holds no run"),
+    ],
+)  # fmt: skip
+def test_bad_input_gets_one_clear_line(tmp_path, capsys, argv, message):
+    npz = tmp_path / "t.npz"
+    np.savez(npz, traces=np.zeros((1, 3, 1)))
+    argv = [a.format(npz=npz, tmp=tmp_path / "none") for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("cospec: error: ")
+    assert message in err
+    assert "Traceback" not in err
