@@ -154,6 +154,11 @@ _QUICK_STEPS = {
 # (G(not(v_x > 3.0)), lambda lr 0.02, 20 deterministic rollouts scored by the true limit): 64x64
 # is 1.4x faster and at 40k steps 100% safe with return 938, where 128x128 is 100% safe with 150.
 _QUICK_HIDDEN = {"halfcheetah_velocity": (64, 64)}
+# Multiplier learning rate of the quick preset. With cost limit 0 the multiplier only grows: on
+# half cheetah 2e-3 reached ~90 after 55k steps while the policy still broke the limit, 2e-2 made
+# it safe by 40k. On circle 2e-2 drove it past 500 within 40k steps and the point stopped moving
+# (return ~0: trivially safe), while 2e-3 keeps it moving (docs/rl.md learning check).
+_QUICK_LAMBDA_LR = {"halfcheetah_velocity": 2e-2}
 
 
 def _case_name(case: Any) -> str | None:
@@ -229,9 +234,7 @@ def quick_config(case: Any = None) -> TD3Config:
         noise_clip=0.5,
         cost_limit=0.0,
         lambda_init=0.001,
-        # with cost limit 0 the multiplier only grows; at 2e-3 it reached ~90 after 55k steps and
-        # the policy still broke the limit, at 2e-2 half cheetah was safe by 40k (see above)
-        lambda_lr=2e-2,
+        lambda_lr=_QUICK_LAMBDA_LR.get(_case_name(case), 2e-3),
         lambda_optimizer="adam",
         lambda_warmup_steps=0,
         cost_window=5,
