@@ -132,3 +132,10 @@ def test_two_iterations_interrupted_then_resumed(tmp_path):
                  "alpha_per_iteration.png", "tables.md"):  # fmt: skip
         assert (out / "report" / name).stat().st_size > 0
     assert "learned" in (out / "report" / "tables.md").read_text()
+    # several runs aggregate to mean and spread (here the same run twice: zero spread)
+    from cospec.cli import main
+
+    assert main(["report", str(out), str(out), "--out", str(tmp_path / "agg")]) == 0
+    agg = json.loads((tmp_path / "agg" / "aggregate.json").read_text())
+    assert agg["iterations"] == {"mean": 2.0, "std": 0.0, "n": 2}
+    assert "± 0.00" in (tmp_path / "agg" / "aggregate.md").read_text()

@@ -69,16 +69,22 @@ def _eval_env(agent: Any, render: bool, env: Any) -> Any:
         from cospec.envs import make
 
         if render:
-            try:
-                agent._eval_envs[key] = make(
-                    agent.case,
-                    seed=agent.seed,
-                    render_mode="rgb_array",
-                    width=RENDER_SIZE,
-                    height=RENDER_SIZE,
-                )
-            except TypeError:
-                agent._eval_envs[key] = make(agent.case, seed=agent.seed, render_mode="rgb_array")
+            from cospec.envs import get_case
+
+            # navigation cases: the top-down camera shows the whole arena, not the robot's view
+            view = (
+                {"camera_name": "fixedfar"}
+                if get_case(agent.case).scene.get("kind") == "xy"
+                else {}
+            )
+            agent._eval_envs[key] = make(
+                agent.case,
+                seed=agent.seed,
+                render_mode="rgb_array",
+                width=RENDER_SIZE,
+                height=RENDER_SIZE,
+                **view,
+            )
         else:
             agent._eval_envs[key] = make(agent.case, seed=agent.seed)
     return agent._eval_envs[key]
