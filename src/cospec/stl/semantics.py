@@ -335,14 +335,8 @@ def eval_formula(node, ctx: Context) -> np.ndarray:
     if isinstance(node, ast.Pred):
         left, right = eval_expr(node.left, ctx), eval_expr(node.right, ctx)
         return right - left if node.op in ("<", "<=") else left - right
-    if isinstance(node, ast.Not):
-        return -eval_formula(node.arg, ctx)
-    if isinstance(node, ast.And):
-        return _fold(np.minimum, (eval_formula(a, ctx) for a in node.args))
-    if isinstance(node, ast.Or):
-        return _fold(np.maximum, (eval_formula(a, ctx) for a in node.args))
-    if isinstance(node, ast.Implies):
-        return np.maximum(-eval_formula(node.left, ctx), eval_formula(node.right, ctx))
+    if isinstance(node, CONNECTIVES):
+        return _connective(node, [eval_formula(c, ctx) for c in ast.children(node)])
     if isinstance(node, (ast.Always, ast.Eventually)):
         op = "min" if isinstance(node, ast.Always) else "max"
         fill = INF if op == "min" else -INF
@@ -357,6 +351,20 @@ def eval_formula(node, ctx: Context) -> np.ndarray:
         left, right = np.broadcast_arrays(left, right)
         return _until(left, right, node.interval)
     raise TypeError(f"not a formula node: {node!r}")
+
+
+CONNECTIVES = (ast.Not, ast.And, ast.Or, ast.Implies)
+
+
+def _connective(node, values: list):
+    """Robustness of a Boolean connective from its children's robustness values."""
+    if isinstance(node, ast.Not):
+        return -values[0]
+    if isinstance(node, ast.And):
+        return _fold(np.minimum, values)
+    if isinstance(node, ast.Or):
+        return _fold(np.maximum, values)
+    return np.maximum(-values[0], values[1])  # implies
 
 
 def _fold(ufunc, arrays):
@@ -396,14 +404,8 @@ def value_at_zero(node, ctx: Context):
     if isinstance(node, ast.Pred):
         first = ctx.first_sample()
         return _full_time(eval_formula(node, first), first)[..., 0]
-    if isinstance(node, ast.Not):
-        return -value_at_zero(node.arg, ctx)
-    if isinstance(node, ast.And):
-        return _fold(np.minimum, (value_at_zero(a, ctx) for a in node.args))
-    if isinstance(node, ast.Or):
-        return _fold(np.maximum, (value_at_zero(a, ctx) for a in node.args))
-    if isinstance(node, ast.Implies):
-        return np.maximum(-value_at_zero(node.left, ctx), value_at_zero(node.right, ctx))
+    if isinstance(node, CONNECTIVES):  # pointwise: time 0 of the children is enough
+        return _connective(node, [value_at_zero(c, ctx) for c in ast.children(node)])
     if isinstance(node, (ast.Always, ast.Eventually)):
         op = "min" if isinstance(node, ast.Always) else "max"
         if node.interval is None:
