@@ -69,3 +69,15 @@ def test_bad_input_gets_one_clear_line(tmp_path, capsys, argv, message):
     assert err.startswith("cospec: error: ")
     assert message in err
     assert "Traceback" not in err
+
+
+def test_baseline_command_trains_and_evaluates(tmp_path, capsys):
+    out = tmp_path / "b2"
+    argv = ["baseline", "halfcheetah_velocity", "--kind", "true-stl", "--steps", "600",
+            "--episodes", "2", "--out", str(out), "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    info = json.loads((out / "eval.json").read_text())
+    assert info["kind"] == "true-stl" and info["steps"] == 600
+    assert 0.0 <= info["safe_fraction"] <= 1.0 and info["episode_cost"] >= 0.0
+    assert (out / "agent.pt").is_file() and (out / "train" / "metrics.csv").is_file()
+    assert "true-stl: return" in capsys.readouterr().out
