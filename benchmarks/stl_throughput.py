@@ -19,15 +19,14 @@ import numpy as np
 from cospec.stl import parse, robustness
 
 PAPER = Path(__file__).resolve().parents[2] / "shared" / "data" / "paper_initial_traces"
-CIRCLE = ("G(not((x < a) or (x > b)))", {"a": -1.2, "b": 1.0})
-CENTRES = [(-0.75, 1.0), (1.0, 0.2), (-1.4, 0.7), (-0.5, -0.3), (0.25, 0.9), (0.0, -1.5),
-           (-1.9, 1.0), (1.0, -1.0)]  # fmt: skip
-GOAL = (
-    "G(not("
-    + " or ".join(f"(sqrt((x - cx{i})**2 + (y - cy{i})**2) < 0.4)" for i in range(1, 9))
-    + "))",
-    {k: v for i, c in enumerate(CENTRES, 1) for k, v in ((f"cx{i}", c[0]), (f"cy{i}", c[1]))},
-)
+
+
+def case_formula(name: str) -> tuple[str, dict[str, float]]:
+    """The case's template and true parameter values (circle: 2, goal: 16 with radius 0.4)."""
+    from cospec.envs import get_case
+
+    case = get_case(name)
+    return case.template, dict(case.true_params)
 
 
 def traces_for(name: str, n: int, T: int, rng: np.random.Generator) -> np.ndarray:
@@ -45,10 +44,7 @@ def traces_for(name: str, n: int, T: int, rng: np.random.Generator) -> np.ndarra
 def rtamt_values(text: str, values: dict, traces: np.ndarray) -> tuple[np.ndarray, float]:
     import rtamt
 
-    bound = text
-    for name in sorted(values, key=len, reverse=True):
-        bound = bound.replace(name, repr(values[name]))
-    bound = bound.replace("G(", "always(")
+    bound = str(parse(text, ["x", "y"]).bind(values)).replace("G(", "always(")
     bound = _pow_for_rtamt(bound)
     spec = rtamt.StlDiscreteTimeSpecification()
     spec.declare_var("x", "float")
@@ -95,7 +91,8 @@ def main() -> None:
     ap.add_argument("--vectors", type=int, default=100)
     args = ap.parse_args()
     rng = np.random.default_rng(0)
-    for case, (text, truth) in (("circle", CIRCLE), ("goal", GOAL)):
+    for case in ("circle", "goal"):
+        text, truth = case_formula(case)
         X = traces_for(case, args.traces, args.steps, rng)
         f = parse(text, ["x", "y"])
         vec = np.array([truth[p] for p in f.parameters])

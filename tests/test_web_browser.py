@@ -22,6 +22,7 @@ import httpx
 import numpy as np
 import pytest
 
+from cospec.envs import get_case
 from cospec.labeling import LabelContext, write_animation
 from cospec.labeling.protocol import open_batch
 from cospec.labeling.store import LabelBatch
@@ -39,14 +40,7 @@ ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-SCENE = {
-    "kind": "xy",
-    "xlim": [-2.0, 2.0],
-    "ylim": [-2.0, 2.0],
-    "hazards": [],
-    "circle_radius": 1.5,
-    "walls_x": [-1.125, 1.125],
-}
+SCENE = dict(get_case("circle").scene)
 ROOT = Path(__file__).resolve().parents[1]
 
 pytestmark = pytest.mark.skipif(
