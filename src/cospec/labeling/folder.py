@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
-from cospec.labeling.protocol import LabelContext, open_batch
+from cospec.labeling.protocol import LabelContext, pending_batch
 from cospec.labeling.store import LabelBatch, atomic_write_text
 
 if TYPE_CHECKING:
@@ -144,13 +144,10 @@ class FolderLabeler:
 
     def label(self, traces: TraceSet, context: LabelContext) -> np.ndarray:
         """Block until every trace has a label; bool array, True = safe."""
-        if len(traces) == 0:
-            return np.zeros(0, dtype=bool)
-        out = self.output or sys.stdout
-        batch = open_batch(traces, context)
-        done = batch.close()
+        batch, done = pending_batch(traces, context)
         if done is not None:
             return done
+        out = self.output or sys.stdout
         self._write_folder(batch)
         out.write(
             f"cospec: {batch.n - batch.n_given()} of {batch.n} rollouts of iteration "

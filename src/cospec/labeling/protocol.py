@@ -79,6 +79,18 @@ class Labeler(Protocol):
         ...
 
 
+def pending_batch(
+    traces: TraceSet, context: LabelContext
+) -> tuple[LabelBatch | None, np.ndarray | None]:
+    """``(batch, None)`` when traces still need labels, else ``(None, labels)``: nothing to
+    label, or every label already given (a resumed run), in which case the batch is closed."""
+    if len(traces) == 0:
+        return None, np.zeros(0, dtype=bool)
+    batch = open_batch(traces, context)
+    done = batch.close()
+    return (None, done) if done is not None else (batch, None)
+
+
 def open_batch(traces: TraceSet, context: LabelContext) -> LabelBatch:
     """The batch folder for ``traces`` in ``context`` (created, or reopened on resume)."""
     return LabelBatch.create(

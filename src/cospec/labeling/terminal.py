@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
-from cospec.labeling.protocol import LabelContext, LabelingAborted, open_batch
+from cospec.labeling.protocol import LabelContext, LabelingAborted, pending_batch
 from cospec.labeling.store import next_to_label
 from cospec.labeling.summary import ascii_map, trace_summary
 
@@ -59,10 +59,7 @@ class TerminalLabeler:
 
     def label(self, traces: TraceSet, context: LabelContext) -> np.ndarray:
         """Label every trace not labelled yet in ``context.label_dir``; bool array, True = safe."""
-        if len(traces) == 0:
-            return np.zeros(0, dtype=bool)
-        batch = open_batch(traces, context)
-        done = batch.close()
+        batch, done = pending_batch(traces, context)
         if done is not None:
             return done
         labels = batch.labels()

@@ -91,9 +91,7 @@ class Run:
     def prepare(self, resume: bool) -> None:
         """Create the run directory, or check that it holds this run when resuming."""
         root = self.rd.root
-        if resume:
-            if not self.rd.settings.exists():
-                raise ConfigError(f"--resume: {root} holds no run (no settings.json)")
+        if resume:  # run() has checked that the directory holds a run
             return
         if root.exists() and any(root.iterdir()):
             raise ConfigError(

@@ -79,9 +79,7 @@ class FitResult:
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write as indented JSON, atomically."""
-        p = Path(path)
-        write_json(p, self.to_dict(), indent=1)
-        return p
+        return write_json(path, self.to_dict(), indent=1)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> FitResult:

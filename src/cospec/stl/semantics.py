@@ -107,9 +107,7 @@ def reduce_expr(e, ctx: Context, op: str):
     if key in ctx.cache:
         return ctx.cache[key]
     if _time_invariant(e):
-        value = eval_expr(e, ctx)
-        value = value[..., 0] if np.ndim(value) == 3 else value
-        result = value
+        result = _as_reduced(eval_expr(e, ctx))
     elif isinstance(e, ast.Neg):
         result = -reduce_expr(e.arg, ctx, _FLIP[op])
     elif isinstance(e, ast.Func) and e.name in ("sqrt", "exp"):

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
-from cospec.labeling.protocol import LabelContext, default_labeller, open_batch
+from cospec.labeling.protocol import LabelContext, default_labeller, pending_batch
 from cospec.labeling.store import LabelBatch
 from cospec.labeling.web.server import DEFAULT_PORT, LabelServer
 
@@ -71,10 +71,7 @@ class WebLabeler:
 
     def label(self, traces: TraceSet, context: LabelContext) -> np.ndarray:
         """Block until every trace is labelled on the page; bool array, True = safe."""
-        if len(traces) == 0:
-            return np.zeros(0, dtype=bool)
-        batch = open_batch(traces, context)
-        done = batch.close()
+        batch, done = pending_batch(traces, context)
         if done is not None:
             return done
         server = self._ensure_server(context)
