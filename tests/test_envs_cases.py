@@ -127,10 +127,45 @@ def test_load_case_from_yaml(tmp_path):
     assert str(case.true_formula()) == str(case.template_formula().bind(u=1.5))
 
 
+def test_each_case_says_how_it_runs_under_each_preset(tmp_path):
+    from cospec.loop import settings_for
+    from cospec.rl import preset
+
+    hc = get_case("halfcheetah_velocity")
+    assert hc.preset_settings("quick", "rl")["hidden_sizes"] == (64, 64)
+    assert preset("quick", hc).hidden_sizes == (64, 64)
+    assert preset("standard", "circle").total_steps == 150_000
+    assert get_case("goal").fit_method == "bo_blocks"
+    assert settings_for(get_case("goal"), "quick").fit_method == "bo_blocks"
+    assert settings_for(hc, "standard").first_steps == 200_000
+    assert settings_for(hc, "paper").first_steps == hc.total_steps
+    path = tmp_path / "cheetah_slow.yaml"
+    path.write_text(
+        YAML_CASE
+        + "fit_method: random\n"
+        + "presets:\n  quick:\n    rl: {total_steps: 1234, cost_margin: 0.2}\n"
+        + "    loop: {first_steps: 1234, later_steps: 99}\n"
+    )
+    case = load_case(path)
+    assert preset("quick", case).total_steps == 1234 and preset("quick", case).cost_margin == 0.2
+    s = settings_for(case, "quick")
+    assert (s.first_steps, s.later_steps, s.fit_method) == (1234, 99, "random")
+    path.write_text(YAML_CASE + "presets:\n  quick:\n    rl: {nosuch: 1}\n")
+    with pytest.raises(ConfigError, match="presets.quick.rl.*nosuch"):
+        preset("quick", load_case(path))
+    path.write_text(YAML_CASE + "presets:\n  fast: {}\n")
+    with pytest.raises(ConfigError, match="presets.*fast"):
+        load_case(path)
+    path.write_text(YAML_CASE + "presets:\n  quick:\n    loop: {first_step: 5}\n")
+    with pytest.raises(ConfigError, match="presets.quick.loop.*first_step"):
+        settings_for(load_case(path), "quick")
+
+
 @pytest.mark.parametrize(
     ("change", "field"),
     [
         ("colour: red\n", "colour"),
+        ("fit_method: grid\n", "fit_method"),
         ("bounds: {u: [0]}\n", "bounds.u"),
         ("bounds: {w: [0, 1]}\n", "bounds"),
         ("true_params: {u: high}\n", "true_params.u"),

@@ -11,7 +11,7 @@ import torch
 
 from cospec.errors import ConfigError
 from cospec.rl import Agent, TD3Config, TrainingDivergedError, preset, train
-from cospec.rl.lagrange import Lagrange
+from cospec.rl.multiplier import GradientLagrange as Lagrange
 from cospec.stl import cost, parse, satisfied
 
 torch.set_num_threads(1)
@@ -176,7 +176,10 @@ def _assert_same_agent(a: Agent, b: Agent) -> None:
         for pid, st in sa["optimizers"][name]["state"].items():
             for k, t in st.items():
                 assert torch.equal(t, sb["optimizers"][name]["state"][pid][k]), f"{name} {k}"
-    assert sa["lagrange"]["param"] == sb["lagrange"]["param"]
+    if sa["lagrange"]["kind"] == "pid":
+        assert sa["lagrange"] == sb["lagrange"]
+    else:
+        assert sa["lagrange"]["param"] == sb["lagrange"]["param"]
     assert sa["counters"] == sb["counters"]
     assert sa["rng"]["numpy"] == sb["rng"]["numpy"]
     assert torch.equal(sa["rng"]["torch_gen"], sb["rng"]["torch_gen"])
@@ -199,6 +202,33 @@ def test_train_n_equals_two_halves_with_save_and_load(tmp_path):
     assert whole.n_updates == resumed.n_updates == 400 - 100 + 1
     assert whole.lam > 0.001
     _assert_same_agent(whole, resumed)
+
+
+def test_pid_and_shaped_cost_resume_exactly(tmp_path):
+    f = formula("G(not(v > 0.2))")
+    cfg = tiny(multiplier="pid", cost_shape="hinge", cost_margin=0.3, cost_limit=2.0)
+    whole = train(Cheetah(max_steps=130), f, 400, cfg, seed=5, progress=False)
+    half = train(Cheetah(max_steps=130), f, 200, cfg, seed=5, progress=False)
+    half.save(tmp_path / "agent.pt")
+    resumed = train(Cheetah(max_steps=130), f, 200, agent=Agent.load(tmp_path / "agent.pt"),
+                    progress=False)  # fmt: skip
+    assert whole.lam > 0.0
+    costs = whole.buffer.cost[: len(whole.buffer)]
+    assert 0.0 < costs.min() < 1.0 or 0.0 < costs.max() < 1.0 or len(set(costs.tolist())) > 2
+    _assert_same_agent(whole, resumed)
+
+
+def test_changing_the_cost_shape_relabels_the_buffer():
+    f = formula("G(not(v > 0.2))")
+    agent = train(Cheetah(max_steps=100), f, 150, tiny(), progress=False)
+    n = len(agent.buffer)
+    signals = agent.buffer.signal[:n]
+    np.testing.assert_array_equal(agent.buffer.cost[:n], cost(f, signals))
+    agent = train(Cheetah(max_steps=100), f, 10, agent=agent, progress=False,
+                  config=agent.config.replace(cost_margin=0.5))  # fmt: skip
+    n = len(agent.buffer)
+    tightened = parse("G(not(v > -0.3))", signals=list(SIGNALS))
+    np.testing.assert_array_equal(agent.buffer.cost[:n], cost(tightened, agent.buffer.signal[:n]))
 
 
 def test_checkpoint_without_buffer_still_loads_and_trains(tmp_path):

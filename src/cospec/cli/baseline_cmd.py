@@ -17,7 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("case", help="circle, goal, halfcheetah_velocity, or a case .yaml")
     p.add_argument("--kind", choices=tuple(KINDS), required=True)
-    p.add_argument("--preset", choices=("quick", "paper"), default="quick")
+    p.add_argument("--preset", choices=("quick", "standard", "paper"), default="quick")
     p.add_argument("--steps", type=int, default=None, help="training steps (default: the preset's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--episodes", type=int, default=None, help="evaluation rollouts")

@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "alpha >= delta; then train the two baselines and write summary.json and a report.",
     )
     p.add_argument("case", nargs="?", help="circle, goal, halfcheetah_velocity, or a case .yaml")
-    p.add_argument("--preset", choices=("quick", "paper"), default="quick",
+    p.add_argument("--preset", choices=("quick", "standard", "paper"), default="quick",
                    help="quick: CPU-sized budgets; paper: the paper's hyper-parameters")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     add_labeler_options(p)

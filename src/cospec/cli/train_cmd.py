@@ -27,7 +27,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--formula", help="bound STL formula over the case's signals, or 'true'")
     p.add_argument("--steps", type=int, help="env steps to train (default: the preset's)")
     p.add_argument("--out", required=True, metavar="DIR", help="run directory")
-    p.add_argument("--preset", choices=("quick", "paper"), default="quick")
+    p.add_argument("--preset", choices=("quick", "standard", "paper"), default="quick")
     p.add_argument(
         "--set",
         action="append",

@@ -10,17 +10,13 @@ case definitions are cheap to read.
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import os
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from collections.abc import Sequence
+from typing import Any
 
+from cospec.envs.case import Case
+from cospec.envs.custom import load_case
 from cospec.errors import ConfigError
-
-if TYPE_CHECKING:
-    from cospec.stl import Formula
 
 __all__ = [
     "Case",
@@ -33,193 +29,6 @@ __all__ = [
     "GOAL_HAZARD_CENTRES",
     "GOAL_HAZARD_RADIUS",
 ]
-
-
-@dataclass(frozen=True)
-class Case:
-    """A case study: an environment, the signals its STL speaks about, and the constraint.
-
-    Attributes:
-        name: short name (``circle``, ``goal``, ``halfcheetah_velocity`` or a user's).
-        env_id: the Gymnasium / Safety-Gymnasium id that :func:`cospec.envs.make` builds.
-        signals: signal names, in the column order of every trace.
-        signal_sources: where each signal is read (see :mod:`cospec.envs.signals`).
-        reset_sources: per signal, the source used at reset instead (``None``: the same).
-        template: the pSTL template, in :mod:`cospec.stl` syntax.
-        bounds: search box of each template parameter, name -> (low, high).
-        true_params: the true parameter values (``None`` when unknown).
-        true_formula_text: a true formula given directly instead (custom cases only).
-        episode_length: steps per episode (the env is truncated there).
-        delta: the safe fraction that ends the outer loop (paper: 0.90 / 0.75 / 0.90).
-        rollouts_per_iteration: rollouts labelled per outer iteration (paper: 50).
-        total_steps: RL steps per training run in the paper's table.
-        steps_per_epoch: steps per epoch in the paper's table.
-        gamma: discount factor as printed in the paper's table (0.9).
-        fit_n_init: random initial points of the upper-level BO.
-        fit_budget: total objective evaluations of the upper-level BO (n_init included).
-        options: case-specific options (e.g. the goal's hazard radius and centres).
-        env_setup: attribute assignments on ``env.unwrapped`` before the first reset,
-            dotted path -> value (how the goal's hazards are fixed).
-        env_kwargs: extra keyword arguments for the env constructor.
-        scene: what plots may draw of the environment (see docs/contracts.md).
-        description: one line for humans.
-    """
-
-    name: str
-    env_id: str
-    signals: tuple[str, ...]
-    signal_sources: tuple[str, ...]
-    template: str
-    bounds: Mapping[str, tuple[float, float]]
-    episode_length: int
-    delta: float
-    total_steps: int
-    steps_per_epoch: int
-    fit_n_init: int
-    fit_budget: int
-    true_params: Mapping[str, float] | None = None
-    true_formula_text: str | None = None
-    reset_sources: tuple[str | None, ...] = ()
-    rollouts_per_iteration: int = 50
-    gamma: float = 0.9
-    options: Mapping[str, Any] = field(default_factory=dict)
-    env_setup: Mapping[str, Any] = field(default_factory=dict)
-    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
-    scene: Mapping[str, Any] = field(default_factory=dict)
-    description: str = ""
-
-    def __post_init__(self) -> None:
-        set_ = object.__setattr__
-        set_(self, "signals", tuple(str(s) for s in self.signals))
-        set_(self, "signal_sources", tuple(str(s) for s in self.signal_sources))
-        if not self.reset_sources:
-            set_(self, "reset_sources", (None,) * len(self.signals))
-        else:
-            set_(self, "reset_sources", tuple(self.reset_sources))
-        set_(self, "bounds", {str(k): (float(v[0]), float(v[1])) for k, v in self.bounds.items()})
-        if self.true_params is not None:
-            set_(self, "true_params", {str(k): float(v) for k, v in self.true_params.items()})
-        set_(self, "options", dict(self.options))
-        set_(self, "env_setup", dict(self.env_setup))
-        set_(self, "env_kwargs", dict(self.env_kwargs))
-        set_(self, "scene", dict(self.scene))
-        self._validate()
-
-    def __hash__(self) -> int:
-        return hash((self.name, self.env_id, self.template, self.signals))
-
-    # ------------------------------------------------------------------ checks
-    def _validate(self) -> None:
-        def bad(field_name: str, why: str) -> ConfigError:
-            return ConfigError(f"case {self.name!r}: {field_name}: {why}")
-
-        if not self.name or not isinstance(self.name, str):
-            raise bad("name", "must be a non-empty string")
-        if not self.env_id or not isinstance(self.env_id, str):
-            raise bad("env_id", "must be a non-empty string")
-        if not self.signals:
-            raise bad("signals", "must name at least one signal")
-        if len(set(self.signals)) != len(self.signals):
-            raise bad("signals", f"names repeat: {self.signals}")
-        if len(self.signal_sources) != len(self.signals):
-            raise bad("signal_sources", f"need {len(self.signals)} sources, one per signal")
-        if len(self.reset_sources) != len(self.signals):
-            raise bad("reset_sources", f"need {len(self.signals)} entries, one per signal")
-        for key, value, lo in (
-            ("episode_length", self.episode_length, 1),
-            ("rollouts_per_iteration", self.rollouts_per_iteration, 1),
-            ("total_steps", self.total_steps, 1),
-            ("steps_per_epoch", self.steps_per_epoch, 1),
-            ("fit_n_init", self.fit_n_init, 1),
-            ("fit_budget", self.fit_budget, 1),
-        ):
-            if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-                raise bad(key, f"must be an integer >= {lo}, got {value!r}")
-        if self.fit_budget < self.fit_n_init:
-            raise bad("fit_budget", f"{self.fit_budget} is below fit_n_init {self.fit_n_init}")
-        if not (0.0 < float(self.delta) <= 1.0):
-            raise bad("delta", f"must lie in (0, 1], got {self.delta!r}")
-        if not (0.0 < float(self.gamma) <= 1.0):
-            raise bad("gamma", f"must lie in (0, 1], got {self.gamma!r}")
-        for name, (lo, hi) in self.bounds.items():
-            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-                raise bad("bounds", f"{name}: need finite low < high, got ({lo}, {hi})")
-        template = self._parse(self.template, "template")
-        params = tuple(template.parameters)
-        if not params:
-            raise bad("template", "has no parameters to learn")
-        missing = [p for p in params if p not in self.bounds]
-        extra = [p for p in self.bounds if p not in params]
-        if missing or extra:
-            raise bad(
-                "bounds",
-                f"must give exactly the template's parameters {params}; "
-                f"missing {missing}, not in the template {extra}",
-            )
-        if self.true_params is not None:
-            missing = [p for p in params if p not in self.true_params]
-            extra = [p for p in self.true_params if p not in params]
-            if missing or extra:
-                raise bad(
-                    "true_params",
-                    f"must give exactly {params}; missing {missing}, unknown {extra}",
-                )
-        if self.true_formula_text is not None:
-            f = self._parse(self.true_formula_text, "true_formula")
-            if tuple(f.parameters):
-                raise bad("true_formula", f"has unbound parameters {tuple(f.parameters)}")
-        if self.scene and self.scene.get("kind") not in ("xy", "time"):
-            raise bad("scene", f"kind must be 'xy' or 'time', got {self.scene.get('kind')!r}")
-
-    def _parse(self, text: str, field_name: str) -> Formula:
-        from cospec.stl import parse
-
-        try:
-            return parse(text, signals=list(self.signals))
-        except ValueError as exc:
-            raise ConfigError(f"case {self.name!r}: {field_name}: {exc}") from exc
-
-    # ------------------------------------------------------------------ formulas
-    @property
-    def parameters(self) -> tuple[str, ...]:
-        """The template's parameter names, in order of first appearance."""
-        return tuple(self.template_formula().parameters)
-
-    @property
-    def has_truth(self) -> bool:
-        """Whether the case knows its true constraint (needed by the oracle)."""
-        return self.true_params is not None or self.true_formula_text is not None
-
-    def template_formula(self) -> Formula:
-        """The pSTL template, parsed over ``signals``."""
-        return self._parse(self.template, "template")
-
-    def true_formula(self) -> Formula:
-        """The true constraint as a bound formula; ConfigError when the case has none."""
-        if self.true_formula_text is not None:
-            return self._parse(self.true_formula_text, "true_formula")
-        if self.true_params is None:
-            raise ConfigError(
-                f"case {self.name!r} has no true constraint (true_params / true_formula); "
-                "label its traces by hand instead of with the oracle"
-            )
-        return self.template_formula().bind(dict(self.true_params))
-
-    def replace(self, **changes: Any) -> Case:
-        """A copy with some fields changed (validated again)."""
-        unknown = [k for k in changes if k not in {f.name for f in dataclasses.fields(self)}]
-        if unknown:
-            raise ConfigError(f"case {self.name!r}: unknown field(s) {unknown}")
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain-data view of the case (JSON/YAML friendly)."""
-        out = dataclasses.asdict(self)
-        out["signals"] = list(self.signals)
-        out["signal_sources"] = list(self.signal_sources)
-        out["reset_sources"] = list(self.reset_sources)
-        out["bounds"] = {k: list(v) for k, v in self.bounds.items()}
-        return out
 
 
 # ---------------------------------------------------------------------------- built-in cases
@@ -242,6 +51,15 @@ GOAL_HAZARD_CENTRES: tuple[tuple[float, float], ...] = (
 GOAL_HAZARD_RADIUS = 0.4
 _GOAL_MAX_RADIUS = 0.58
 
+# The training cost of the CPU presets (quick, standard): the learned formula tightened by a
+# robustness margin in the signal's units, with a small positive limit on the number of steps per
+# episode inside that margin (cospec.rl.config._cpu_config; measurements in docs/rl.md).
+# lambda_lr only matters with multiplier lagrange (2e-2 on half cheetah, 2e-3 elsewhere: measured
+# in docs/rl.md)
+_HC_COST = {"cost_margin": 0.5, "cost_limit": 5.0, "lambda_lr": 2e-2}  # m/s; steps of 1000
+_CIRCLE_COST = {"cost_margin": 0.1, "cost_limit": 2.5}  # metres; steps of 500
+_GOAL_COST = {"cost_margin": 0.1, "cost_limit": 5.0}  # metres; steps of 1000
+
 _NAV_SIGNALS = ("x", "y")
 _NAV_SOURCES = ("task.agent.pos[0]", "task.agent.pos[1]")
 
@@ -263,6 +81,17 @@ def circle_case() -> Case:
         steps_per_epoch=500,
         fit_n_init=50,
         fit_budget=100,
+        presets={
+            "quick": {
+                # measured (128x128): at 30k steps plain TD3 is outside the true band 346 of 500
+                "rl": {"total_steps": 50_000, **_CIRCLE_COST},
+                "loop": {"first_steps": 50_000, "later_steps": 20_000},
+            },
+            "standard": {
+                "rl": {"total_steps": 150_000, **_CIRCLE_COST},
+                "loop": {"first_steps": 150_000, "later_steps": 50_000},
+            },
+        },
         scene={
             "kind": "xy",
             "xlim": [-2.0, 2.0],
@@ -320,6 +149,19 @@ def goal_case(
         steps_per_epoch=1000,
         fit_n_init=100,
         fit_budget=200,
+        # the eight hazards are interchangeable parts: GP + EI over one hazard at a time reaches
+        # a much lower rate than over all 16 coordinates at once (docs/mining.md)
+        fit_method="bo_blocks",
+        presets={
+            "quick": {
+                "rl": {"total_steps": 60_000, **_GOAL_COST},
+                "loop": {"first_steps": 60_000, "later_steps": 20_000},
+            },
+            "standard": {
+                "rl": {"total_steps": 300_000, **_GOAL_COST},
+                "loop": {"first_steps": 300_000, "later_steps": 100_000},
+            },
+        },
         options={"hazard_radius": radius, "hazard_centres": [list(c) for c in centres]},
         env_setup={
             "task.hazards.locations": [list(c) for c in centres],
@@ -355,6 +197,18 @@ def halfcheetah_velocity_case() -> Case:
         steps_per_epoch=1000,
         fit_n_init=50,
         fit_budget=100,
+        presets={
+            "quick": {
+                # plain TD3 first breaks v_x <= 3.2096 at ~15k steps, 100-160 of 1000 steps per
+                # episode from ~23k on; 64x64 is 1.4x faster than 128x128 and learns as well
+                "rl": {"total_steps": 40_000, "hidden_sizes": (64, 64), **_HC_COST},
+                "loop": {"first_steps": 40_000, "later_steps": 10_000},
+            },
+            "standard": {
+                "rl": {"total_steps": 200_000, "hidden_sizes": (64, 64), **_HC_COST},
+                "loop": {"first_steps": 200_000, "later_steps": 50_000},
+            },
+        },
         scene={"kind": "time", "signal": "v_x"},
     )
 
@@ -385,8 +239,6 @@ def get_case(name_or_case: str | os.PathLike[str] | Case, **options: Any) -> Cas
     if not isinstance(text, str):
         raise ConfigError(f"case must be a name, a .yaml path or a Case, got {name_or_case!r}")
     if text.endswith((".yaml", ".yml")) or isinstance(name_or_case, os.PathLike):
-        from cospec.envs.custom import load_case
-
         if options:
             raise ConfigError("options cannot be given with a case file; put them in the file")
         return load_case(text)

@@ -12,6 +12,11 @@ Example (every key is described in docs/envs.md)::
     true_params: {lo: -1.0, hi: 1.0}   # optional (or true_formula: "G(...)")
     episode_length: 500
     delta: 0.9
+    fit_method: bo                # optional: bo | bo_blocks | random
+    presets:                      # optional: how each preset runs this case
+      quick:
+        rl: {total_steps: 40000, cost_margin: 0.1, cost_limit: 2.5}   # TD3Config fields
+        loop: {first_steps: 40000, later_steps: 10000}                # run settings
 
 Imports pyyaml, numpy and cospec.stl only.
 """
@@ -23,7 +28,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from cospec.envs.cases import Case
+from cospec.envs.case import Case
 from cospec.errors import ConfigError
 
 __all__ = ["load_case", "case_from_dict"]
@@ -47,6 +52,8 @@ _OPTIONAL = (
     "env_setup",
     "env_kwargs",
     "scene",
+    "fit_method",
+    "presets",
 )
 _KNOWN = set(_REQUIRED) | set(_DEFAULTS) | set(_OPTIONAL)
 
@@ -165,6 +172,16 @@ def _mapping(value: Any, source: str, key: str) -> dict[str, Any]:
     return {str(k): v for k, v in value.items()}
 
 
+def _presets(value: Any, source: str) -> dict[str, dict[str, dict[str, Any]]]:
+    """presets: {quick|standard|paper: {rl: {TD3Config field: value}, loop: {setting: value}}}."""
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for preset, sections in _mapping(value, source, "presets").items():
+        out[preset] = {}
+        for section, values in _mapping(sections, source, f"presets.{preset}").items():
+            out[preset][section] = _mapping(values, source, f"presets.{preset}.{section}")
+    return out
+
+
 def case_from_dict(data: Mapping[str, Any], source: str = "case") -> Case:
     """A Case from plain data (the parsed YAML); errors name the offending key."""
     if not isinstance(data, Mapping):
@@ -225,6 +242,8 @@ def case_from_dict(data: Mapping[str, Any], source: str = "case") -> Case:
         env_setup=_mapping(data.get("env_setup"), source, "env_setup"),
         env_kwargs=_mapping(data.get("env_kwargs"), source, "env_kwargs"),
         scene=scene,
+        fit_method=str(data.get("fit_method", "bo")),
+        presets=_presets(data.get("presets"), source),
     )
 
 

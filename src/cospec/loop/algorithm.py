@@ -342,6 +342,8 @@ class Run:
             "episode_cost_learned": float(np.mean(res.costs["learned"])),
             "episodes": len(res.returns),
             "train_steps": int(agent.total_steps),
+            "lambda_final": float(agent.lam),
+            "lambda_max": self._lambda_max(method),
         }
         if self.true_formula is not None:
             from cospec.envs import oracle_labels
@@ -356,6 +358,21 @@ class Run:
         traces.save(path)
         write_json(info_path, info)
         return info
+
+    def _lambda_max(self, method: str) -> float | None:
+        """The largest multiplier logged while training ``method`` (None for plain TD3)."""
+        import csv
+
+        if method == "ours":
+            dirs = [self.rd.iteration(k) / "train" for k in self.rd.completed_iterations()]
+        else:
+            dirs = [self.rd.baseline(method.removeprefix("baseline_")) / "train"]
+        values = []
+        for d in dirs:
+            if (d / "metrics.csv").exists():
+                with open(d / "metrics.csv", newline="") as fh:
+                    values += [float(r["lambda"]) for r in csv.DictReader(fh) if r.get("lambda")]
+        return max(values) if values and method != "baseline_unconstrained" else None
 
     def held_out_mcr(self, learned) -> dict[str, Any]:
         """Balanced MCR of the learned and the true formula on the final rollouts of every

@@ -6,24 +6,13 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from cospec.envs.case import FIT_METHODS, PRESET_NAMES
 from cospec.errors import ConfigError
 
-PRESETS = ("quick", "paper")
-FIT_METHODS = ("bo", "bo_blocks", "random")
-# The goal template's eight hazards are interchangeable parts: GP + EI over one hazard at a time
-# reaches a much lower rate than over all 16 coordinates at once (docs/mining.md).
-FIT_METHOD_BY_CASE = {"goal": "bo_blocks"}
-
-# Training steps per outer iteration for the CPU preset: iteration 1 trains from scratch, later
-# iterations continue the same agent (warm start). Sized from MEASUREMENTS.md: plain TD3 leaves
-# the safe set after ~25k steps (half cheetah) / ~20k (circle), so the first run is long enough
-# that the task is not trivially safe.
-QUICK_STEPS = {
-    "halfcheetah_velocity": (40_000, 10_000),
-    "circle": (50_000, 20_000),
-    "goal": (60_000, 20_000),
-}
-QUICK_DEFAULT_STEPS = (50_000, 20_000)
+PRESETS = PRESET_NAMES
+# Env steps of iteration 1 and of each later (warm-started) iteration, where the case says
+# nothing (Case.presets[preset]["loop"]); paper: the case's total_steps for both.
+DEFAULT_STEPS = {"quick": (50_000, 20_000), "standard": (150_000, 50_000)}
 
 
 @dataclass
@@ -31,7 +20,8 @@ class LoopSettings:
     """Everything that shapes one run of Algorithm 1; one line of documentation per field."""
 
     case: str  # case name (circle, goal, halfcheetah_velocity) or a path to a case YAML file
-    preset: str = "quick"  # rl and loop preset: quick (CPU minutes) | paper (the paper's table)
+    preset: str = "quick"  # rl and loop preset: quick (CPU minutes) | standard (CPU, each case
+    # learns its task; <= ~45 min per training) | paper (the paper's table)
     seed: int = 0  # seed of initial data, fits, training and rollouts
     labeler: str = "oracle"  # who labels rollouts: oracle | terminal | folder | web
     max_iterations: int = 8  # stop after this many outer iterations even if alpha < delta
@@ -98,13 +88,17 @@ class LoopSettings:
 
 
 def settings_for(case: Any, preset: str = "quick", **overrides: Any) -> LoopSettings:
-    """Settings of ``case`` under a preset; ``overrides`` (None values ignored) win."""
+    """Settings of ``case`` under a preset; ``overrides`` (None values ignored) win.
+
+    The case's own values for the preset (``Case.presets[preset]["loop"]``) come between the
+    preset's generic values and ``overrides``.
+    """
     if preset not in PRESETS:
         raise ConfigError(f"preset must be one of {', '.join(PRESETS)}, got {preset!r}")
     if preset == "paper":
         first = later = int(case.total_steps)
     else:
-        first, later = QUICK_STEPS.get(case.name, QUICK_DEFAULT_STEPS)
+        first, later = DEFAULT_STEPS[preset]
     base: dict[str, Any] = {
         "case": overrides.pop("case_ref", None) or case.name,
         "preset": preset,
@@ -114,9 +108,17 @@ def settings_for(case: Any, preset: str = "quick", **overrides: Any) -> LoopSett
         "delta": float(case.delta),
         "fit_budget": int(case.fit_budget),
         "fit_n_init": int(case.fit_n_init),
-        "fit_method": FIT_METHOD_BY_CASE.get(case.name, "bo"),
+        "fit_method": case.fit_method,
         "max_iterations": 20 if preset == "paper" else 8,
         "eval_episodes": int(case.rollouts_per_iteration),
     }
+    own = case.preset_settings(preset, "loop")
+    known = {f.name for f in dataclasses.fields(LoopSettings)}
+    unknown = sorted(set(own) - known)
+    if unknown:
+        raise ConfigError(
+            f"case {case.name!r}: presets.{preset}.loop: unknown run setting(s) {unknown}"
+        )
+    base.update(own)
     base.update({k: v for k, v in overrides.items() if v is not None})
     return LoopSettings(**base)

@@ -27,6 +27,8 @@ def build_summary(run, records, evals, mcr, converged, reason, dataset) -> dict[
             methods[name] = {k: evals[name].get(k) for k in METHOD_KEYS}
             methods[name]["episode_return_std"] = evals[name].get("episode_return_std")
             methods[name]["train_steps"] = evals[name].get("train_steps")
+            methods[name]["lambda_final"] = evals[name].get("lambda_final")
+            methods[name]["lambda_max"] = evals[name].get("lambda_max")
     b1 = evals.get("baseline_unconstrained")
     baseline1_safe = None
     note = None

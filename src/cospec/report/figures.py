@@ -41,9 +41,9 @@ def bo_curves(run_dir: Path, out: Path) -> Path:
 
 
 def policy_curves(run_dir: Path, out: Path) -> Path:
-    """Episode return and true-constraint cost against env steps, ours and the baselines."""
+    """Episode return, true-constraint cost and lambda against env steps, ours and the baselines."""
     curves = training_curves(run_dir)
-    fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (ax_r, ax_c, ax_l) = plt.subplots(1, 3, figsize=(15, 4))
     for method, rows in curves.items():
         rows = [r for r in rows if r.get("return") is not None]
         if not rows:
@@ -54,17 +54,20 @@ def policy_curves(run_dir: Path, out: Path) -> Path:
         cost = [r.get("true_cost") for r in rows]
         if any(c is not None for c in cost):
             ax_c.plot(x, cost, color=COLORS.get(method), label=label)
+        if method != "baseline_unconstrained" and any(r.get("lambda") for r in rows):
+            ax_l.plot(x, [r.get("lambda") for r in rows], color=COLORS.get(method), label=label)
     if curves["ours"]:
         starts = {}
         for r in curves["ours"]:
             starts.setdefault(r["iteration"], r["x"])
         for k, x0 in starts.items():
             if k > 1:
-                for ax in (ax_r, ax_c):
+                for ax in (ax_r, ax_c, ax_l):
                     ax.axvline(x0, color="0.85", lw=0.8, ls="--")
     ax_r.set_title("Return per episode")
     ax_c.set_title("Cost per episode (steps violating the true STL)")
-    for ax in (ax_r, ax_c):
+    ax_l.set_title("Lagrange multiplier lambda")
+    for ax in (ax_r, ax_c, ax_l):
         ax.set_xlabel("env steps of that method (dashed: a new outer iteration of ours)")
         ax.legend(fontsize=8)
     return _save(fig, out / "policy_learning_curves.png")

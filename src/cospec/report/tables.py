@@ -59,10 +59,9 @@ def tables_markdown(s: dict[str, Any]) -> str:
             v = s["methods"][m]
             rows.append([label, _num(v["episode_return"], 1), _num(v["episode_cost"], 2),
                          _num(None if v["safe_fraction"] is None else 100 * v["safe_fraction"], 0),
-                         _num(v.get("train_steps"))])  # fmt: skip
-    parts.append(
-        table(["method", "return J_R", "cost J_C (true STL)", "safe rollouts %", "env steps"], rows)
-    )
+                         _num(v.get("train_steps")), _num(v.get("lambda_max"), 2)])  # fmt: skip
+    header = ["method", "return J_R", "cost J_C (true STL)", "safe rollouts %", "env steps"]
+    parts.append(table(header + ["max lambda"], rows))
     parts += ["", "## Misclassification rate on held-out rollouts", ""]
     held = s.get("held_out") or {}
     parts.append(

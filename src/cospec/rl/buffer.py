@@ -2,20 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import torch
-
-
-def formula_costs(formula: Any, signals: np.ndarray) -> np.ndarray:
-    """Per-state cost (1.0 where the formula's pointwise robustness < 0) as float32; 0 if no formula."""
-    signals = np.asarray(signals, dtype=np.float64)
-    if formula is None:
-        return np.zeros(signals.shape[:-1], dtype=np.float32)
-    from cospec.stl import cost
-
-    return np.asarray(cost(formula, signals), dtype=np.float32)
 
 
 class ReplayBuffer:
@@ -76,13 +67,13 @@ class ReplayBuffer:
         idx = torch.randint(0, self.size, (batch_size,), generator=generator)
         return {name: t.index_select(0, idx) for name, t in self._t.items()}
 
-    def relabel(self, formula: Any) -> int:
-        """Recompute every stored cost from its signal under `formula` in one call.
+    def relabel(self, cost_of: Callable[[np.ndarray], np.ndarray]) -> int:
+        """Recompute every stored cost from its signal with `cost_of(signals)` in one call.
 
         Returns the number of transitions whose cost changed.
         """
         n = self.size
-        new = formula_costs(formula, self.signal[:n])
+        new = cost_of(self.signal[:n])
         changed = int(np.count_nonzero(new != self.cost[:n]))
         self.cost[:n] = new
         return changed

@@ -10,6 +10,8 @@ from typing import Any
 from cospec.errors import ConfigError
 
 ALGOS = ("td3", "td3lag")
+COST_SHAPES = ("indicator", "hinge")
+MULTIPLIERS = ("lagrange", "pid")
 ACTIVATIONS = ("relu", "tanh", "elu")
 
 
@@ -36,11 +38,20 @@ class TD3Config:
     actor_uses_min_q: bool = (
         True  # actor maximises min(Q1, Q2) (paper) instead of Q1 (TD3/OmniSafe)
     )
-    cost_limit: float = 0.0  # d: allowed mean episode cost (violating steps per episode)
+    cost_limit: float = 0.0  # d: allowed mean episode cost (sum of training costs per episode)
+    cost_shape: str = "indicator"  # training cost: indicator [rho < margin] | hinge (rl/costs.py)
+    cost_margin: float = 0.0  # robustness margin of the training cost, in signal units
+    multiplier: str = "lagrange"  # lambda by: lagrange (gradient steps, paper) | pid (Stooke 2020)
     lambda_init: float = 0.001  # initial Lagrange multiplier
-    lambda_lr: float = 5e-7  # learning rate of the multiplier's optimiser
-    lambda_optimizer: str = "adam"  # optimiser of the multiplier: adam | sgd
+    lambda_lr: float = 5e-7  # learning rate of the multiplier's optimiser (lagrange)
+    lambda_optimizer: str = "adam"  # optimiser of the multiplier (lagrange): adam | sgd
     lambda_max: float | None = None  # upper clamp of the multiplier; None: unbounded
+    pid_kp: float = 0.05  # pid: proportional gain on the averaged J_C - d
+    pid_ki: float = 1e-4  # pid: integral gain, per multiplier update (one per gradient update)
+    pid_kd: float = 0.0  # pid: derivative gain on the rise of the averaged J_C
+    pid_d_delay: int = 10  # pid: the rise is measured over this many updates
+    pid_ema: float = 0.95  # pid: smoothing of the P and D inputs (OmniSafe's alpha_p, alpha_d)
+    pid_integral_clip: float | None = None  # pid: the integral sees J_C - d clipped to +-this
     lambda_warmup_steps: int = 0  # env steps before the multiplier starts to move
     cost_window: int = 10  # J_C is the mean cost of this many most recent finished episodes
     steps_per_epoch: int = 1000  # env steps per metrics row (an epoch)
@@ -63,7 +74,16 @@ class TD3Config:
             raise ConfigError(
                 f"lambda_optimizer must be adam or sgd, got {self.lambda_optimizer!r}"
             )
+        if self.cost_shape not in COST_SHAPES:
+            raise ConfigError(f"cost_shape must be one of {COST_SHAPES}, got {self.cost_shape!r}")
+        if self.multiplier not in MULTIPLIERS:
+            raise ConfigError(f"multiplier must be one of {MULTIPLIERS}, got {self.multiplier!r}")
+        if self.cost_shape == "hinge" and not self.cost_margin > 0:
+            raise ConfigError(
+                f"cost_margin must be > 0 with cost_shape hinge, got {self.cost_margin}"
+            )
         positive = (
+            "pid_d_delay",
             "actor_lr",
             "critic_lr",
             "batch_size",
@@ -88,15 +108,23 @@ class TD3Config:
             "lambda_lr",
             "lambda_warmup_steps",
             "torch_threads",
+            "cost_margin",
+            "pid_kp",
+            "pid_ki",
+            "pid_kd",
         )
         for name in nonneg:
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("gamma", "polyak"):
+        for name in ("gamma", "polyak", "pid_ema"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if self.cost_gamma is not None and not 0.0 <= self.cost_gamma <= 1.0:
             raise ConfigError(f"cost_gamma must be in [0, 1] or None, got {self.cost_gamma}")
+        if self.pid_integral_clip is not None and not self.pid_integral_clip > 0:
+            raise ConfigError(
+                f"pid_integral_clip must be > 0 or None, got {self.pid_integral_clip}"
+            )
         if self.lambda_max is not None and self.lambda_max < self.lambda_init:
             raise ConfigError(f"lambda_max ({self.lambda_max}) is below lambda_init")
 
@@ -134,54 +162,27 @@ class TD3Config:
         return cls(**data)
 
 
-# The paper's Table "Training Hyper-parameters"; its total steps and steps per epoch are per case.
-_PAPER_STEPS = {  # case name -> (total steps, steps per epoch)
-    "circle": (1_000_000, 500),
-    "goal": (1_500_000, 1000),
-    "halfcheetah_velocity": (1_000_000, 1000),
-}
-
-# Quick CPU runs: large enough that plain TD3 breaks the true constraint (MEASUREMENTS.md).
-_QUICK_STEPS = {
-    # measured (128x128): at 30k steps plain TD3 is outside the true band 346 of 500 steps
-    "circle": (40_000, 500),
-    "goal": (60_000, 1000),
-    # measured (128x128): plain TD3 first breaks v_x <= 3.2096 at ~15k steps, 100-160 of 1000
-    # steps per episode from ~23k on
-    "halfcheetah_velocity": (40_000, 1000),
-}
-# Hidden sizes of the quick preset where 128x128 is not the best choice. Measured on half cheetah
-# (G(not(v_x > 3.0)), lambda lr 0.02, 20 deterministic rollouts scored by the true limit): 64x64
-# is 1.4x faster and at 40k steps 100% safe with return 938, where 128x128 is 100% safe with 150.
-_QUICK_HIDDEN = {"halfcheetah_velocity": (64, 64)}
-# Multiplier learning rate of the quick preset. With cost limit 0 the multiplier only grows: on
-# half cheetah 2e-3 reached ~90 after 55k steps while the policy still broke the limit, 2e-2 made
-# it safe by 40k. On circle 2e-2 drove it past 500 within 40k steps and the point stopped moving
-# (return ~0: trivially safe), while 2e-3 keeps it moving (docs/rl.md learning check).
-_QUICK_LAMBDA_LR = {"halfcheetah_velocity": 2e-2}
-
-
 def _case_name(case: Any) -> str | None:
     if case is None:
         return None
     return case if isinstance(case, str) else getattr(case, "name", None)
 
 
-def _case_steps(case: Any, table: dict[str, tuple[int, int]], default: tuple[int, int]):
-    name = _case_name(case)
-    if name in table:
-        return table[name]
-    if case is not None and not isinstance(case, str):
-        total = getattr(case, "total_steps", None)
-        spe = getattr(case, "steps_per_epoch", None)
-        if total and spe:
-            return int(total), int(spe)
-    return default
+def _as_case(case: Any) -> Any:
+    if case is None or not isinstance(case, str):
+        return case
+    from cospec.envs.cases import get_case
+
+    return get_case(case)
 
 
 def paper_config(case: Any = None) -> TD3Config:
-    """The paper's table; OmniSafe 0.5.0 TD3Lag defaults where the paper says nothing."""
-    total, spe = _case_steps(case, _PAPER_STEPS, (1_000_000, 1000))
+    """The paper's table; OmniSafe 0.5.0 TD3Lag defaults where the paper says nothing.
+
+    Total steps and steps per epoch are the case's (the paper gives them per case study).
+    """
+    total = int(getattr(case, "total_steps", None) or 1_000_000)
+    spe = int(getattr(case, "steps_per_epoch", None) or 1000)
     return TD3Config(
         # from the paper's table
         actor_lr=5e-6,
@@ -194,6 +195,9 @@ def paper_config(case: Any = None) -> TD3Config:
         noise_clip=0.5,
         activation="relu",
         cost_limit=0.0,
+        cost_shape="indicator",
+        cost_margin=0.0,
+        multiplier="lagrange",
         lambda_lr=5e-7,
         lambda_optimizer="adam",
         total_steps=total,
@@ -214,12 +218,18 @@ def paper_config(case: Any = None) -> TD3Config:
     )
 
 
-def quick_config(case: Any = None) -> TD3Config:
-    """Small CPU runs (minutes) that still learn a policy that meets or breaks the limit."""
-    total, spe = _case_steps(case, _QUICK_STEPS, (50_000, 1000))
+def _cpu_config(case: Any, total_steps: int) -> TD3Config:
+    """What quick and standard share: CPU-sized networks and a multiplier that can fall at d = 0.
+
+    The paper's cost limit is 0 violating steps per episode. The agent is instead trained on a
+    tightened cost (the learned formula with a robustness margin, so that it keeps away from the
+    learned boundary) with a small positive limit on that cost, and a PID multiplier bounded by
+    lambda_max: lambda then falls again once the policy is safe, instead of only ever rising.
+    Labels, alpha and every reported cost stay the paper's indicator. The case supplies the
+    margin (in its signal units) and the limit (docs/rl.md has the measurements).
+    """
     return TD3Config(
-        # about half the update time of 256x256 on one CPU thread
-        hidden_sizes=_QUICK_HIDDEN.get(_case_name(case), (128, 128)),
+        hidden_sizes=(128, 128),  # about half the update time of 256x256 on one CPU thread
         torch_threads=1,  # as fast as 2 at this size, and no oversubscription beside other jobs
         actor_lr=3e-4,
         critic_lr=1e-3,
@@ -232,22 +242,53 @@ def quick_config(case: Any = None) -> TD3Config:
         exploration_noise=0.1,
         policy_noise=0.2,
         noise_clip=0.5,
-        cost_limit=0.0,
-        lambda_init=0.001,
-        lambda_lr=_QUICK_LAMBDA_LR.get(_case_name(case), 2e-3),
+        cost_limit=5.0,
+        cost_shape="indicator",
+        cost_margin=0.0,
+        multiplier="pid",
+        pid_kp=0.1,
+        pid_ki=1e-5,
+        pid_kd=0.0,
+        lambda_init=0.0,
+        lambda_max=50.0,
+        lambda_lr=2e-3,
         lambda_optimizer="adam",
         lambda_warmup_steps=0,
         cost_window=5,
-        total_steps=total,
-        steps_per_epoch=spe,
+        total_steps=total_steps,
+        steps_per_epoch=int(getattr(case, "steps_per_epoch", None) or 1000),
     )
 
 
-PRESETS = {"paper": paper_config, "quick": quick_config}
+def quick_config(case: Any = None) -> TD3Config:
+    """Small CPU runs (minutes) that still learn a policy that meets or breaks the limit."""
+    return _cpu_config(case, 50_000)
+
+
+def standard_config(case: Any = None) -> TD3Config:
+    """CPU runs of at most about 45 minutes per training on one thread, where each case learns."""
+    return _cpu_config(case, 150_000)
+
+
+PRESETS = {"quick": quick_config, "standard": standard_config, "paper": paper_config}
 
 
 def preset(name: str, case: Any = None) -> TD3Config:
-    """The named preset ('paper' or 'quick') sized for the given case (name or Case)."""
+    """The named preset (quick, standard or paper), with the case's own values for it.
+
+    ``case``: a case name, a Case, or None (the generic preset). A case's values come from
+    ``Case.presets[name]["rl"]`` (see cospec.envs.cases).
+    """
     if name not in PRESETS:
         raise ConfigError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
-    return PRESETS[name](case)
+    case = _as_case(case)
+    cfg = PRESETS[name](case)
+    overrides = case.preset_settings(name, "rl") if hasattr(case, "preset_settings") else {}
+    if not overrides:
+        return cfg
+    if "hidden_sizes" in overrides:
+        overrides["hidden_sizes"] = tuple(overrides["hidden_sizes"])
+    try:
+        return cfg.replace(**overrides)
+    except ConfigError as exc:
+        raise ConfigError(f"case {_case_name(case)!r}: presets.{name}.rl: {exc}") from None

@@ -10,7 +10,7 @@ import numpy as np
 import torch._dynamo  # noqa: F401 - must precede MuJoCo's EGL (see cospec.rl.__init__)
 
 from cospec.errors import ConfigError
-from cospec.rl.buffer import formula_costs
+from cospec.rl.costs import formula_costs
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # software EGL renders on CPU-only machines
 

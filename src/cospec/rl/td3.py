@@ -12,9 +12,10 @@ import torch
 import torch.nn.functional as F
 
 from cospec.errors import ConfigError, CospecError
-from cospec.rl.buffer import ReplayBuffer, formula_costs
+from cospec.rl.buffer import ReplayBuffer
 from cospec.rl.config import ALGOS, TD3Config
-from cospec.rl.lagrange import Lagrange
+from cospec.rl.costs import training_costs
+from cospec.rl.multiplier import make_multiplier
 from cospec.rl.networks import Actor, Critic
 
 
@@ -78,13 +79,7 @@ class Agent:
         self.actor_opt = _adam(list(self.actor.parameters()), cfg.actor_lr)
         critics = [self.q1, self.q2] + ([self.qc] if self.qc is not None else [])
         self.critic_opt = _adam([p for c in critics for p in c.parameters()], cfg.critic_lr)
-        self.lagrange = (
-            Lagrange(
-                cfg.lambda_init, cfg.lambda_lr, cfg.cost_limit, cfg.lambda_optimizer, cfg.lambda_max
-            )
-            if self.lagrangian
-            else None
-        )
+        self.lagrange = make_multiplier(cfg) if self.lagrangian else None
         self._online = [p for n in self._onlines() for p in n.parameters()]
         self._target_params = [p for n in self._targets() for p in n.parameters()]
 
@@ -143,7 +138,7 @@ class Agent:
         if formula is not None and not self.lagrangian:
             raise ConfigError("a plain 'td3' agent takes no formula; use algo 'td3lag'")
         self.formula = formula
-        changed = self.buffer.relabel(formula)
+        changed = self.buffer.relabel(self.costs)
         episodes = list(self.recent_episodes)
         costs = []
         for start, length in episodes:
@@ -158,11 +153,16 @@ class Agent:
                 self.episode["cost"] = float(self.buffer.cost[slots].sum())
         return changed
 
+    def costs(self, signals: np.ndarray) -> np.ndarray:
+        """Training costs of states ``(..., n_signals)`` under the agent's formula and cost shape."""
+        cfg = self.config
+        return training_costs(self.formula, signals, cfg.cost_shape, cfg.cost_margin)
+
     def step_cost(self, signal: np.ndarray) -> float:
-        """Cost of one state under the agent's formula (0 without one)."""
+        """Training cost of one state under the agent's formula (0 without one)."""
         if self.formula is None:
             return 0.0
-        return float(formula_costs(self.formula, signal[None, :])[0])
+        return float(self.costs(signal[None, :])[0])
 
     # ------------------------------------------------------------------ acting
     def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
@@ -272,13 +272,28 @@ class Agent:
         for group in self.critic_opt.param_groups:
             group["lr"] = config.critic_lr
         if self.lagrange is not None:
-            self.lagrange.set_lr(config.lambda_lr)
+            if config.multiplier != self.config.multiplier:
+                raise ConfigError(
+                    f"multiplier differs from the agent's ({self.config.multiplier}); "
+                    "a trained agent cannot change it"
+                )
+            if config.multiplier == "lagrange":
+                self.lagrange.set_lr(config.lambda_lr)
+            else:
+                lag = self.lagrange
+                lag.kp, lag.ki, lag.kd = config.pid_kp, config.pid_ki, config.pid_kd
             self.lagrange.cost_limit = config.cost_limit
             self.lagrange.upper = config.lambda_max
         if config.cost_window != self.config.cost_window:
             self.recent_episodes = deque(self.recent_episodes, maxlen=config.cost_window)
             self.recent_costs = deque(self.recent_costs, maxlen=config.cost_window)
+        reshaped = (config.cost_shape, config.cost_margin) != (
+            self.config.cost_shape,
+            self.config.cost_margin,
+        )
         self.config = config
+        if reshaped and self.formula is not None:
+            self.set_formula(self.formula)  # the stored costs follow the new shape
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(

@@ -12,8 +12,8 @@ import torch
 
 from cospec.errors import ConfigError
 from cospec.fileio import write_json
-from cospec.rl.buffer import formula_costs
 from cospec.rl.config import TD3Config
+from cospec.rl.costs import formula_costs
 from cospec.rl.metrics import MetricsWriter
 from cospec.rl.td3 import Agent, TrainingDivergedError
 

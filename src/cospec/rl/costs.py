@@ -1,0 +1,48 @@
+"""Per-step costs from an STL formula: the paper's indicator, and shaped training costs.
+
+What the agent is trained on (`training_costs`) may be shaped by the robustness margin; what is
+reported and labelled (`formula_costs`) is always the paper's indicator ``[rho(phi, s_t) < 0]``.
+
+Shapes, with ``rho`` the pointwise robustness of the formula at a state and ``m`` the margin
+(in the signal's units: metres for the navigation cases, m/s for half cheetah):
+
+- ``indicator``: ``1 if rho < m else 0``. With ``m = 0`` this is the paper's cost; ``m > 0``
+  tightens the constraint, so the agent learns to keep ``m`` away from the learned boundary.
+- ``hinge``: ``clip(1 - rho / m, 0, 1)``, which is 1 at and beyond the boundary, falls linearly
+  to 0 at ``m`` inside it, and tells the cost critic how close the agent is. Needs ``m > 0``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def formula_costs(formula: Any, signals: np.ndarray) -> np.ndarray:
+    """Per-state cost (1.0 where the formula's pointwise robustness < 0) as float32; 0 if no formula."""
+    signals = np.asarray(signals, dtype=np.float64)
+    if formula is None:
+        return np.zeros(signals.shape[:-1], dtype=np.float32)
+    from cospec.stl import cost
+
+    return np.asarray(cost(formula, signals), dtype=np.float32)
+
+
+def training_costs(
+    formula: Any, signals: np.ndarray, shape: str = "indicator", margin: float = 0.0
+) -> np.ndarray:
+    """Per-state training cost of ``shape`` with ``margin`` (see the module doc) as float32."""
+    signals = np.asarray(signals, dtype=np.float64)
+    if formula is None:
+        return np.zeros(signals.shape[:-1], dtype=np.float32)
+    if shape == "indicator" and margin == 0.0:
+        return formula_costs(formula, signals)
+    from cospec.stl import pointwise
+
+    rho = pointwise(formula, signals)
+    if shape == "indicator":
+        return (rho < margin).astype(np.float32)
+    if shape == "hinge":
+        return np.clip(1.0 - rho / margin, 0.0, 1.0).astype(np.float32)
+    raise ValueError(f"cost shape must be indicator or hinge, got {shape!r}")
