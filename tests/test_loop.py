@@ -125,6 +125,11 @@ def test_two_iterations_interrupted_then_resumed(tmp_path):
         m = summary["methods"][method]
         assert np.isfinite(m["episode_return"]) and 0.0 <= m["safe_fraction"] <= 1.0
         assert m["train_steps"] == 1_800  # the baselines get the same budget as ours
+    assert summary["methods"]["baseline_unconstrained"]["lambda_max"] is None  # plain TD3
+    for method in ("ours", "baseline_true_stl"):  # the largest lambda logged in training
+        m = summary["methods"][method]
+        assert m["lambda_max"] is not None and m["lambda_max"] >= m["lambda_final"] >= 0.0
+    assert "max lambda" in (out / "report" / "tables.md").read_text()
     # every iteration's data set grows by the labelled rollouts
     rows = (out / "iterations.csv").read_text().splitlines()
     assert len(rows) == 3 and rows[0].startswith("iteration,alpha")

@@ -56,9 +56,21 @@ _GOAL_MAX_RADIUS = 0.58
 # episode inside that margin (cospec.rl.config._cpu_config; measurements in docs/rl.md).
 # lambda_lr only matters with multiplier lagrange (2e-2 on half cheetah, 2e-3 elsewhere: measured
 # in docs/rl.md)
-_HC_COST = {"cost_margin": 0.5, "cost_limit": 5.0, "lambda_lr": 2e-2}  # m/s; steps of 1000
-_CIRCLE_COST = {"cost_margin": 0.1, "cost_limit": 2.5}  # metres; steps of 500
-_GOAL_COST = {"cost_margin": 0.1, "cost_limit": 5.0}  # metres; steps of 1000
+# pid_integral_clip = cost_limit: the integral falls at zero cost as fast as it rises.
+_HC_COST = {"cost_margin": 0.3, "cost_limit": 5.0, "pid_integral_clip": 5.0, "lambda_lr": 2e-2}
+_CIRCLE_COST = {
+    "cost_margin": 0.1,  # metres
+    "cost_limit": 2.5,  # steps of 500
+    "pid_integral_clip": 2.5,
+    # the circle's reward is ~0.1 per step against a cost of 1: lambda lives on a smaller scale
+    "pid_kp": 0.002,
+    "pid_ki": 4e-5,
+    "lambda_max": 2.0,
+    # constrained from the start the point never learns to move (lambda 111 at cost 0 after
+    # 110k steps with the paper's multiplier); 30k unconstrained steps teach it to circle first
+    "lambda_warmup_steps": 30_000,
+}
+_GOAL_COST = {"cost_margin": 0.1, "cost_limit": 5.0, "pid_integral_clip": 5.0}  # metres; of 1000
 
 _NAV_SIGNALS = ("x", "y")
 _NAV_SOURCES = ("task.agent.pos[0]", "task.agent.pos[1]")
@@ -201,8 +213,8 @@ def halfcheetah_velocity_case() -> Case:
             "quick": {
                 # plain TD3 first breaks v_x <= 3.2096 at ~15k steps, 100-160 of 1000 steps per
                 # episode from ~23k on; 64x64 is 1.4x faster than 128x128 and learns as well
-                "rl": {"total_steps": 40_000, "hidden_sizes": (64, 64), **_HC_COST},
-                "loop": {"first_steps": 40_000, "later_steps": 10_000},
+                "rl": {"total_steps": 50_000, "hidden_sizes": (64, 64), **_HC_COST},
+                "loop": {"first_steps": 50_000, "later_steps": 10_000},
             },
             "standard": {
                 "rl": {"total_steps": 200_000, "hidden_sizes": (64, 64), **_HC_COST},

@@ -247,7 +247,7 @@ def _cpu_config(case: Any, total_steps: int) -> TD3Config:
         cost_margin=0.0,
         multiplier="pid",
         pid_kp=0.1,
-        pid_ki=1e-5,
+        pid_ki=1e-4,
         pid_kd=0.0,
         lambda_init=0.0,
         lambda_max=50.0,
