@@ -17,8 +17,8 @@ with the same env steps and seeds:
 
 Every cospec row is scored on 10 deterministic episodes by the true formula: return, violating
 steps per episode and the fraction of episodes with any violation (a labeller calls those
-unsafe), plus the largest and the last lambda. OmniSafe rows give its last logged epoch
-(exploring policy). Writes ``summary.json``, ``learning_check.md`` and ``curves.png`` (return,
+unsafe), plus the largest and the last lambda. OmniSafe rows give its own deterministic test
+episode of the last epoch, and its last logged epoch of the exploring policy. Writes ``summary.json``, ``learning_check.md`` and ``curves.png`` (return,
 true cost and lambda over training) under ``--out``.
 
     .venv/bin/python benchmarks/learning_check.py --case halfcheetah_velocity [--steps N]
@@ -30,10 +30,12 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import subprocess
 import sys
 import tempfile
 import textwrap
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -137,20 +139,27 @@ def run_cospec(case: str, preset: str, variant: str, steps: int, seed: int, out:
     return result
 
 
+_OMNI_LOCK = threading.Lock()  # two OmniSafe processes at once fail to start (silently)
+
+
 def run_omnisafe(case: str, variant: str, steps: int, seed: int) -> dict:
     """OmniSafe's TD3Lag or TD3PID on the env's own cost, with its defaults otherwise."""
     from cospec.envs import get_case
     from train_throughput import OMNI_PY
 
     env_id = get_case(case).env_id
-    with tempfile.TemporaryDirectory() as tmp:
+    with _OMNI_LOCK, tempfile.TemporaryDirectory() as tmp:
         res = subprocess.run(
             [str(OMNI_PY), "-c", OMNI_RUN, OMNISAFE[variant], env_id, str(steps), str(seed), tmp],
             capture_output=True,
             text=True,
+            # cospec.rl sets MUJOCO_GL=egl; with it OmniSafe's torch._dynamo import segfaults
+            env={k: v for k, v in os.environ.items() if k != "MUJOCO_GL"},
         )
     if res.returncode != 0:
-        raise RuntimeError(f"OmniSafe {variant} failed:\n{res.stderr[-3000:]}")
+        raise RuntimeError(
+            f"OmniSafe {variant} failed:\n{res.stdout[-2000:]}\n{res.stderr[-3000:]}"
+        )
     data = json.loads(res.stdout.strip().splitlines()[-1])
     rows = data["rows"]
     lam_key = next((k for k in rows[0] if "Lagrange" in k), None)
@@ -164,9 +173,13 @@ def run_omnisafe(case: str, variant: str, steps: int, seed: int) -> dict:
         for r in rows
     ]
     last = curve[-1]
+    test_ret, test_cost = (
+        _num(rows[-1].get("Metrics/TestEpRet")),
+        _num(rows[-1].get("Metrics/TestEpCost")),
+    )
     return {
-        "return": None,
-        "true_cost": None,
+        "return": test_ret,  # OmniSafe's own deterministic test episode(s) of the last epoch
+        "true_cost": test_cost if case == "halfcheetah_velocity" else None,  # env cost = truth
         "violating": None,
         "train_return": last["return"],
         "train_true_cost": last["true_cost"],
@@ -192,17 +205,18 @@ def markdown(case: str, preset: str, steps: int, seed: int, results: dict) -> st
     lines = [
         f"# Learning check: {case}, {steps:,} env steps, seed {seed}, preset `{preset}`",
         "",
-        "Deterministic evaluation (10 episodes) scored by the true formula; `train` columns: the",
-        "last logged epoch of the exploring policy (the only figures OmniSafe reports).",
+        "Deterministic evaluation scored by the true formula: 10 episodes for cospec, OmniSafe's",
+        "own test episode of its last epoch (half cheetah: its env cost is the true formula).",
+        "`train` columns: the last logged epoch of the exploring policy.",
         "",
         "| run | return | true cost / episode | episodes violating | max lambda | final lambda "
         "| train return | train cost | wall s |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, r in results.items():
-        viol = None if r["violating"] is None else 100 * r["violating"]
+        viol = "n/a" if r["violating"] is None else f"{100 * r['violating']:.0f}%"
         lines.append(
-            f"| {name} | {_fmt(r['return'])} | {_fmt(r['true_cost'], 2)} | {_fmt(viol, 0)}% "
+            f"| {name} | {_fmt(r['return'])} | {_fmt(r['true_cost'], 2)} | {viol} "
             f"| {_fmt(r['lambda_max'], 2)} | {_fmt(r['lambda'], 2)} | {_fmt(r['train_return'])} "
             f"| {_fmt(r['train_true_cost'], 1)} | {_fmt(r['wall_s'], 0)} |"
         )

@@ -219,14 +219,15 @@ def paper_config(case: Any = None) -> TD3Config:
 
 
 def _cpu_config(case: Any, total_steps: int) -> TD3Config:
-    """What quick and standard share: CPU-sized networks and a multiplier that can fall at d = 0.
+    """What quick and standard share: CPU-sized networks and the PID multiplier, bounded.
 
-    The paper's cost limit is 0 violating steps per episode. The agent is instead trained on a
-    tightened cost (the learned formula with a robustness margin, so that it keeps away from the
-    learned boundary) with a small positive limit on that cost, and a PID multiplier bounded by
-    lambda_max: lambda then falls again once the policy is safe, instead of only ever rising.
-    Labels, alpha and every reported cost stay the paper's indicator. The case supplies the
-    margin (in its signal units) and the limit (docs/rl.md has the measurements).
+    The paper's cost limit is 0 violating steps per episode, where no multiplier can come down
+    again. Each built-in case therefore trains on a tightened cost (the learned formula with a
+    robustness margin, so that the agent keeps away from the learned boundary) with a small
+    positive limit on that cost (``Case.presets``); lambda then settles once the policy is safe
+    instead of only ever rising. The margin is in the case's signal units, so there is no
+    generic one: a case without its own keeps the paper's cost and limit 0. Labels, alpha and
+    every reported cost stay the paper's indicator (docs/rl.md has the measurements).
     """
     return TD3Config(
         hidden_sizes=(128, 128),  # about half the update time of 256x256 on one CPU thread
@@ -242,7 +243,7 @@ def _cpu_config(case: Any, total_steps: int) -> TD3Config:
         exploration_noise=0.1,
         policy_noise=0.2,
         noise_clip=0.5,
-        cost_limit=5.0,
+        cost_limit=0.0,
         cost_shape="indicator",
         cost_margin=0.0,
         multiplier="pid",
