@@ -35,6 +35,15 @@ def _mean(values):
     return float(np.mean(vals)) if vals else None
 
 
+def _ms(values, digits):
+    """mean, and ± the standard deviation over seeds when there are several."""
+    vals = [v for v in values if v is not None]
+    if not vals:
+        return "n/a"
+    text = f"{np.mean(vals):,.{digits}f}"
+    return text + (f" ± {np.std(vals):,.{digits}f}" if len(vals) > 1 else "")
+
+
 def _f(value, digits=2):
     return "n/a" if value is None else f"{value:,.{digits}f}"
 
@@ -79,7 +88,8 @@ def main() -> None:
                 f"| {_f(_mean([r['iterations'] for r in runs]), 1)} "
                 f"| {_f(_mean([r['labels_used'] for r in runs]), 0)} "
                 f"| {_f(_mean([r['env_steps_total'] for r in runs]), 0)} "
-                f"| {_f(m('episode_return'), 1)} | {_f(m('episode_cost'))} "
+                f"| {_ms([r['methods']['ours']['episode_return'] for r in runs], 1)} "
+                f"| {_ms([r['methods']['ours']['episode_cost'] for r in runs], 2)} "
                 f"| {_f(m('episode_return', 'baseline_unconstrained'), 1)} / "
                 f"{_f(m('episode_cost', 'baseline_unconstrained'))} "
                 f"| {_f(m('episode_return', 'baseline_true_stl'), 1)} / "
@@ -90,8 +100,10 @@ def main() -> None:
     lines += [
         "",
         "Returns and costs are per episode of the final policies (cost: steps violating the true "
-        "formula). Our CPU budgets are far below the paper's, so returns are not comparable "
-        "across rows; iterations, labels and env steps to convergence are.",
+        "formula); ± is the standard deviation over seeds. Our CPU budgets are far below the "
+        "paper's (quick: 50k + 10k steps; standard: 150k-300k + 50k-100k per later iteration), "
+        "so returns are comparable only within a budget; iterations, labels and env steps to "
+        "convergence are comparable throughout.",
         "",
     ]
     text = "\n".join(lines)
