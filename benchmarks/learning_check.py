@@ -279,7 +279,9 @@ def main() -> None:
         from train_throughput import ensure_omnisafe
 
         ensure_omnisafe()
-        jobs = [("omnisafe", v) for v in OMNISAFE] + jobs
+        # one OmniSafe process at a time: one first, the other last, cospec's runs in between
+        first, *rest = OMNISAFE
+        jobs = [("omnisafe", first)] + jobs + [("omnisafe", v) for v in rest]
 
     def one(job):
         kind, variant = job
