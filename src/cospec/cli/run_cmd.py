@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("case", nargs="?", help="circle, goal, halfcheetah_velocity, or a case .yaml")
     p.add_argument("--preset", choices=("quick", "standard", "paper"), default="quick",
-                   help="quick: CPU minutes; standard: CPU budgets where each case learns its task; "
+                   help="quick: CPU minutes; standard: CPU budgets of <= ~45 min per training; "
                         "paper: the paper's hyper-parameters")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     add_labeler_options(p)

@@ -20,8 +20,8 @@ class LoopSettings:
     """Everything that shapes one run of Algorithm 1; one line of documentation per field."""
 
     case: str  # case name (circle, goal, halfcheetah_velocity) or a path to a case YAML file
-    preset: str = "quick"  # rl and loop preset: quick (CPU minutes) | standard (CPU, each case
-    # learns its task; <= ~45 min per training) | paper (the paper's table)
+    preset: str = "quick"  # rl and loop preset: quick (CPU minutes) | standard (CPU budgets
+    # sized to learn each task, <= ~45 min per training; the circle does not yet) | paper (the paper's table)
     seed: int = 0  # seed of initial data, fits, training and rollouts
     labeler: str = "oracle"  # who labels rollouts: oracle | terminal | folder | web
     max_iterations: int = 8  # stop after this many outer iterations even if alpha < delta

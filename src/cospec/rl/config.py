@@ -267,7 +267,8 @@ def quick_config(case: Any = None) -> TD3Config:
 
 
 def standard_config(case: Any = None) -> TD3Config:
-    """CPU runs of at most about 45 minutes per training on one thread, where each case learns."""
+    """CPU runs of at most about 45 minutes per training on one thread (docs/rl.md: half
+    cheetah learns its task safely at this budget; the circle does not yet)."""
     return _cpu_config(case, 150_000)
 
 
