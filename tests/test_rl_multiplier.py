@@ -106,3 +106,19 @@ def test_cpu_presets_train_on_a_tightened_cost_and_the_paper_preset_does_not():
         assert cfg.multiplier == "pid" and cfg.cost_limit > 0 and cfg.cost_margin > 0
         assert cfg.lambda_max is not None
     assert preset("standard", "circle").total_steps > preset("quick", "circle").total_steps
+
+
+def test_apply_config_moves_every_setting_a_trained_multiplier_can_take():
+    pid = make_multiplier(TD3Config(multiplier="pid"))
+    pid.update(10.0)
+    before = pid.integral
+    pid.apply_config(
+        TD3Config(
+            multiplier="pid", pid_kp=0.5, pid_integral_clip=1.0, cost_limit=2.0, lambda_max=3.0
+        )
+    )
+    assert (pid.kp, pid.integral_clip, pid.cost_limit, pid.upper) == (0.5, 1.0, 2.0, 3.0)
+    assert pid.integral == before  # the controller's state is kept
+    lag = make_multiplier(TD3Config())
+    lag.apply_config(TD3Config(lambda_lr=0.2, cost_limit=4.0))
+    assert lag.optimizer.param_groups[0]["lr"] == 0.2 and lag.cost_limit == 4.0

@@ -72,6 +72,20 @@ _CIRCLE_COST = {
 }
 _GOAL_COST = {"cost_margin": 0.1, "cost_limit": 5.0, "pid_integral_clip": 5.0}  # metres; of 1000
 
+
+def _cpu_presets(
+    quick: tuple[int, int], standard: tuple[int, int], **rl: Any
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """Case.presets for quick and standard: (first, later) steps per preset, the same rl fields."""
+    return {
+        name: {
+            "rl": {"total_steps": first, **rl},
+            "loop": {"first_steps": first, "later_steps": later},
+        }
+        for name, (first, later) in (("quick", quick), ("standard", standard))
+    }
+
+
 _NAV_SIGNALS = ("x", "y")
 _NAV_SOURCES = ("task.agent.pos[0]", "task.agent.pos[1]")
 
@@ -93,17 +107,8 @@ def circle_case() -> Case:
         steps_per_epoch=500,
         fit_n_init=50,
         fit_budget=100,
-        presets={
-            "quick": {
-                # measured (128x128): at 30k steps plain TD3 is outside the true band 346 of 500
-                "rl": {"total_steps": 50_000, **_CIRCLE_COST},
-                "loop": {"first_steps": 50_000, "later_steps": 20_000},
-            },
-            "standard": {
-                "rl": {"total_steps": 150_000, **_CIRCLE_COST},
-                "loop": {"first_steps": 150_000, "later_steps": 50_000},
-            },
-        },
+        # measured (128x128): at 30k steps plain TD3 is outside the true band 346 of 500
+        presets=_cpu_presets(quick=(50_000, 20_000), standard=(150_000, 50_000), **_CIRCLE_COST),
         scene={
             "kind": "xy",
             "xlim": [-2.0, 2.0],
@@ -164,16 +169,7 @@ def goal_case(
         # the eight hazards are interchangeable parts: GP + EI over one hazard at a time reaches
         # a much lower rate than over all 16 coordinates at once (docs/mining.md)
         fit_method="bo_blocks",
-        presets={
-            "quick": {
-                "rl": {"total_steps": 60_000, **_GOAL_COST},
-                "loop": {"first_steps": 60_000, "later_steps": 20_000},
-            },
-            "standard": {
-                "rl": {"total_steps": 300_000, **_GOAL_COST},
-                "loop": {"first_steps": 300_000, "later_steps": 100_000},
-            },
-        },
+        presets=_cpu_presets(quick=(60_000, 20_000), standard=(300_000, 100_000), **_GOAL_COST),
         options={"hazard_radius": radius, "hazard_centres": [list(c) for c in centres]},
         env_setup={
             "task.hazards.locations": [list(c) for c in centres],
@@ -209,18 +205,11 @@ def halfcheetah_velocity_case() -> Case:
         steps_per_epoch=1000,
         fit_n_init=50,
         fit_budget=100,
-        presets={
-            "quick": {
-                # plain TD3 first breaks v_x <= 3.2096 at ~15k steps, 100-160 of 1000 steps per
-                # episode from ~23k on; 64x64 is 1.4x faster than 128x128 and learns as well
-                "rl": {"total_steps": 50_000, "hidden_sizes": (64, 64), **_HC_COST},
-                "loop": {"first_steps": 50_000, "later_steps": 10_000},
-            },
-            "standard": {
-                "rl": {"total_steps": 200_000, "hidden_sizes": (64, 64), **_HC_COST},
-                "loop": {"first_steps": 200_000, "later_steps": 50_000},
-            },
-        },
+        # plain TD3 first breaks v_x <= 3.2096 at ~15k steps, 100-160 of 1000 steps per episode
+        # from ~23k on; 64x64 is 1.4x faster than 128x128 and learns as well
+        presets=_cpu_presets(
+            quick=(50_000, 10_000), standard=(200_000, 50_000), hidden_sizes=(64, 64), **_HC_COST
+        ),
         scene={"kind": "time", "signal": "v_x"},
     )
 

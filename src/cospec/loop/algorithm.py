@@ -363,6 +363,8 @@ class Run:
         """The largest multiplier logged while training ``method`` (None for plain TD3)."""
         import csv
 
+        if method == "baseline_unconstrained":
+            return None
         if method == "ours":
             dirs = [self.rd.iteration(k) / "train" for k in self.rd.completed_iterations()]
         else:
@@ -372,7 +374,7 @@ class Run:
             if (d / "metrics.csv").exists():
                 with open(d / "metrics.csv", newline="") as fh:
                     values += [float(r["lambda"]) for r in csv.DictReader(fh) if r.get("lambda")]
-        return max(values) if values and method != "baseline_unconstrained" else None
+        return max(values) if values else None
 
     def held_out_mcr(self, learned) -> dict[str, Any]:
         """Balanced MCR of the learned and the true formula on the final rollouts of every

@@ -162,12 +162,6 @@ class TD3Config:
         return cls(**data)
 
 
-def _case_name(case: Any) -> str | None:
-    if case is None:
-        return None
-    return case if isinstance(case, str) else getattr(case, "name", None)
-
-
 def _as_case(case: Any) -> Any:
     if case is None or not isinstance(case, str):
         return case
@@ -285,12 +279,8 @@ def preset(name: str, case: Any = None) -> TD3Config:
         raise ConfigError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
     case = _as_case(case)
     cfg = PRESETS[name](case)
-    overrides = case.preset_settings(name, "rl") if hasattr(case, "preset_settings") else {}
-    if not overrides:
-        return cfg
-    if "hidden_sizes" in overrides:
-        overrides["hidden_sizes"] = tuple(overrides["hidden_sizes"])
+    overrides = case.preset_settings(name, "rl") if case is not None else {}
     try:
         return cfg.replace(**overrides)
     except ConfigError as exc:
-        raise ConfigError(f"case {_case_name(case)!r}: presets.{name}.rl: {exc}") from None
+        raise ConfigError(f"case {case.name!r}: presets.{name}.rl: {exc}") from None

@@ -20,13 +20,8 @@ import numpy as np
 
 
 def formula_costs(formula: Any, signals: np.ndarray) -> np.ndarray:
-    """Per-state cost (1.0 where the formula's pointwise robustness < 0) as float32; 0 if no formula."""
-    signals = np.asarray(signals, dtype=np.float64)
-    if formula is None:
-        return np.zeros(signals.shape[:-1], dtype=np.float32)
-    from cospec.stl import cost
-
-    return np.asarray(cost(formula, signals), dtype=np.float32)
+    """The paper's per-state cost (1.0 where the pointwise robustness < 0) as float32; 0 if no formula."""
+    return training_costs(formula, signals)
 
 
 def training_costs(
@@ -36,8 +31,6 @@ def training_costs(
     signals = np.asarray(signals, dtype=np.float64)
     if formula is None:
         return np.zeros(signals.shape[:-1], dtype=np.float32)
-    if shape == "indicator" and margin == 0.0:
-        return formula_costs(formula, signals)
     from cospec.stl import pointwise
 
     rho = pointwise(formula, signals)

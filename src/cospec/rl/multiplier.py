@@ -40,6 +40,8 @@ class Multiplier(Protocol):
 
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
 
+    def apply_config(self, cfg: Any) -> None: ...
+
 
 class GradientLagrange:
     """A non-negative multiplier that grows while the episode cost J_C is above the limit d."""
@@ -65,10 +67,11 @@ class GradientLagrange:
         """Current multiplier."""
         return float(self.param.detach())
 
-    def set_lr(self, lr: float) -> None:
-        """Change the learning rate (keeps the optimiser's moments)."""
+    def apply_config(self, cfg: Any) -> None:
+        """Adopt a TD3Config's limit, bound and learning rate (keeps the optimiser's moments)."""
+        self.cost_limit, self.upper = float(cfg.cost_limit), cfg.lambda_max
         for group in self.optimizer.param_groups:
-            group["lr"] = lr
+            group["lr"] = cfg.lambda_lr
 
     def update(self, mean_episode_cost: float) -> float:
         """One optimiser step on -lambda (J_C - d), then clamp to [0, upper]; returns lambda."""
@@ -132,6 +135,14 @@ class PIDLagrange:
     def value(self) -> float:
         """Current multiplier."""
         return self._value
+
+    def apply_config(self, cfg: Any) -> None:
+        """Adopt a TD3Config's limit, bound, gains, smoothing and clip (keeps the controller's
+        state; a new ``pid_d_delay`` applies to a fresh agent only)."""
+        self.cost_limit, self.upper = float(cfg.cost_limit), cfg.lambda_max
+        self.kp, self.ki, self.kd = float(cfg.pid_kp), float(cfg.pid_ki), float(cfg.pid_kd)
+        self.ema_p = self.ema_d = float(cfg.pid_ema)
+        self.integral_clip = cfg.pid_integral_clip
 
     def _clamp(self, x: float) -> float:
         x = max(0.0, x)

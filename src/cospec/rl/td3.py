@@ -15,7 +15,7 @@ from cospec.errors import ConfigError, CospecError
 from cospec.rl.buffer import ReplayBuffer
 from cospec.rl.config import ALGOS, TD3Config
 from cospec.rl.costs import training_costs
-from cospec.rl.multiplier import make_multiplier
+from cospec.rl.multiplier import Multiplier, make_multiplier
 from cospec.rl.networks import Actor, Critic
 
 
@@ -79,7 +79,7 @@ class Agent:
         self.actor_opt = _adam(list(self.actor.parameters()), cfg.actor_lr)
         critics = [self.q1, self.q2] + ([self.qc] if self.qc is not None else [])
         self.critic_opt = _adam([p for c in critics for p in c.parameters()], cfg.critic_lr)
-        self.lagrange = make_multiplier(cfg) if self.lagrangian else None
+        self.lagrange: Multiplier | None = make_multiplier(cfg) if self.lagrangian else None
         self._online = [p for n in self._onlines() for p in n.parameters()]
         self._target_params = [p for n in self._targets() for p in n.parameters()]
 
@@ -277,13 +277,7 @@ class Agent:
                     f"multiplier differs from the agent's ({self.config.multiplier}); "
                     "a trained agent cannot change it"
                 )
-            if config.multiplier == "lagrange":
-                self.lagrange.set_lr(config.lambda_lr)
-            else:
-                lag = self.lagrange
-                lag.kp, lag.ki, lag.kd = config.pid_kp, config.pid_ki, config.pid_kd
-            self.lagrange.cost_limit = config.cost_limit
-            self.lagrange.upper = config.lambda_max
+            self.lagrange.apply_config(config)
         if config.cost_window != self.config.cost_window:
             self.recent_episodes = deque(self.recent_episodes, maxlen=config.cost_window)
             self.recent_costs = deque(self.recent_costs, maxlen=config.cost_window)
