@@ -122,3 +122,14 @@ def test_apply_config_moves_every_setting_a_trained_multiplier_can_take():
     lag = make_multiplier(TD3Config())
     lag.apply_config(TD3Config(lambda_lr=0.2, cost_limit=4.0))
     assert lag.optimizer.param_groups[0]["lr"] == 0.2 and lag.cost_limit == 4.0
+
+
+def test_depth_grows_with_the_depth_of_a_violation_up_to_its_cap():
+    # robustness 2, .5, .2, 0, -.2, -2 with margin .4: inside the margin 1, beyond the
+    # boundary 1 + depth / margin (1 + .2/.4 = 1.5; 1 + 2/.4 = 6, capped at 4)
+    c = training_costs(F, V, "depth", 0.4, cap=4.0)
+    np.testing.assert_allclose(c, [0.0, 0.0, 1.0, 1.0, 1.5, 4.0], atol=1e-6)
+    with pytest.raises(ConfigError, match="cost_margin"):
+        TD3Config(cost_shape="depth", cost_margin=0.0)
+    with pytest.raises(ConfigError, match="cost_cap"):
+        TD3Config(cost_shape="depth", cost_margin=0.1, cost_cap=0.5)

@@ -10,7 +10,7 @@ from typing import Any
 from cospec.errors import ConfigError
 
 ALGOS = ("td3", "td3lag")
-COST_SHAPES = ("indicator", "hinge")
+COST_SHAPES = ("indicator", "hinge", "depth")
 MULTIPLIERS = ("lagrange", "pid")
 ACTIVATIONS = ("relu", "tanh", "elu")
 
@@ -39,8 +39,9 @@ class TD3Config:
         True  # actor maximises min(Q1, Q2) (paper) instead of Q1 (TD3/OmniSafe)
     )
     cost_limit: float = 0.0  # d: allowed mean episode cost (sum of training costs per episode)
-    cost_shape: str = "indicator"  # training cost: indicator [rho < margin] | hinge (rl/costs.py)
+    cost_shape: str = "indicator"  # training cost: indicator [rho < margin] | hinge | depth (rl/costs.py)
     cost_margin: float = 0.0  # robustness margin of the training cost, in signal units
+    cost_cap: float = 5.0  # depth: the largest training cost of one state
     multiplier: str = "lagrange"  # lambda by: lagrange (gradient steps, paper) | pid (Stooke 2020)
     lambda_init: float = 0.001  # initial Lagrange multiplier
     lambda_lr: float = 5e-7  # learning rate of the multiplier's optimiser (lagrange)
@@ -78,10 +79,12 @@ class TD3Config:
             raise ConfigError(f"cost_shape must be one of {COST_SHAPES}, got {self.cost_shape!r}")
         if self.multiplier not in MULTIPLIERS:
             raise ConfigError(f"multiplier must be one of {MULTIPLIERS}, got {self.multiplier!r}")
-        if self.cost_shape == "hinge" and not self.cost_margin > 0:
+        if self.cost_shape in ("hinge", "depth") and not self.cost_margin > 0:
             raise ConfigError(
-                f"cost_margin must be > 0 with cost_shape hinge, got {self.cost_margin}"
+                f"cost_margin must be > 0 with cost_shape {self.cost_shape}, got {self.cost_margin}"
             )
+        if not self.cost_cap >= 1:
+            raise ConfigError(f"cost_cap must be >= 1, got {self.cost_cap}")
         positive = (
             "pid_d_delay",
             "actor_lr",

@@ -10,6 +10,10 @@ Shapes, with ``rho`` the pointwise robustness of the formula at a state and ``m`
   tightens the constraint, so the agent learns to keep ``m`` away from the learned boundary.
 - ``hinge``: ``clip(1 - rho / m, 0, 1)``, which is 1 at and beyond the boundary, falls linearly
   to 0 at ``m`` inside it, and tells the cost critic how close the agent is. Needs ``m > 0``.
+- ``depth``: ``min(cap, 1 + max(0, -rho) / m)`` where ``rho < m``, else 0. Like the indicator
+  near the boundary, it keeps growing with the depth of a violation (one unit per ``m`` beyond
+  the boundary, up to ``cap``), so an agent that is already outside, or inside a hazard, is told
+  which way is out; with the flat indicator every action there costs the same. Needs ``m > 0``.
 """
 
 from __future__ import annotations
@@ -25,7 +29,11 @@ def formula_costs(formula: Any, signals: np.ndarray) -> np.ndarray:
 
 
 def training_costs(
-    formula: Any, signals: np.ndarray, shape: str = "indicator", margin: float = 0.0
+    formula: Any,
+    signals: np.ndarray,
+    shape: str = "indicator",
+    margin: float = 0.0,
+    cap: float = 5.0,
 ) -> np.ndarray:
     """Per-state training cost of ``shape`` with ``margin`` (see the module doc) as float32."""
     signals = np.asarray(signals, dtype=np.float64)
@@ -38,4 +46,7 @@ def training_costs(
         return (rho < margin).astype(np.float32)
     if shape == "hinge":
         return np.clip(1.0 - rho / margin, 0.0, 1.0).astype(np.float32)
-    raise ValueError(f"cost shape must be indicator or hinge, got {shape!r}")
+    if shape == "depth":
+        graded = np.minimum(cap, 1.0 + np.maximum(0.0, -rho) / margin)
+        return np.where(rho < margin, graded, 0.0).astype(np.float32)
+    raise ValueError(f"cost shape must be indicator, hinge or depth, got {shape!r}")

@@ -156,7 +156,9 @@ class Agent:
     def costs(self, signals: np.ndarray) -> np.ndarray:
         """Training costs of states ``(..., n_signals)`` under the agent's formula and cost shape."""
         cfg = self.config
-        return training_costs(self.formula, signals, cfg.cost_shape, cfg.cost_margin)
+        return training_costs(
+            self.formula, signals, cfg.cost_shape, cfg.cost_margin, cfg.cost_cap
+        )
 
     def step_cost(self, signal: np.ndarray) -> float:
         """Training cost of one state under the agent's formula (0 without one)."""
@@ -281,10 +283,8 @@ class Agent:
         if config.cost_window != self.config.cost_window:
             self.recent_episodes = deque(self.recent_episodes, maxlen=config.cost_window)
             self.recent_costs = deque(self.recent_costs, maxlen=config.cost_window)
-        reshaped = (config.cost_shape, config.cost_margin) != (
-            self.config.cost_shape,
-            self.config.cost_margin,
-        )
+        shape = ("cost_shape", "cost_margin", "cost_cap")
+        reshaped = any(getattr(config, f) != getattr(self.config, f) for f in shape)
         self.config = config
         if reshaped and self.formula is not None:
             self.set_formula(self.formula)  # the stored costs follow the new shape
