@@ -1,5 +1,6 @@
 # The two commands a new user needs: `make demo` and `make test`.
-# Each creates the virtualenv in .venv (Python 3.10) and installs cospec when missing.
+# Each creates the virtualenv in .venv (Python 3.10) and installs cospec when missing; `make test`
+# also provides the Chromium the browser tests drive (scripts/provide-browser).
 
 PY310 := $(shell pyenv which python3.10 2>/dev/null || command -v python3.10 || echo python3.10)
 VENV := .venv
@@ -7,7 +8,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.cospec-installed
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-fast lint format bench clean-venv
+.PHONY: demo test test-fast browser lint format bench clean-venv
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PY310) -m venv $(VENV)
@@ -18,11 +19,14 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/cospec demo
 
-test: $(STAMP)
+test: $(STAMP) browser
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-test-fast: $(STAMP)
+test-fast: $(STAMP) browser
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+browser: $(STAMP)
+	@sh scripts/provide-browser $(PY)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks

@@ -322,8 +322,11 @@ def test_evaluate_renders_frames():
         width=64,
         height=64,
     )
-    agent = train(env, None, 30, tiny(), progress=False)
-    res = agent.evaluate(1, seed=0, render_every=10, env=env)
+    try:
+        agent = train(env, None, 30, tiny(), progress=False)
+        res = agent.evaluate(1, seed=0, render_every=10, env=env)
+    finally:
+        env.env.close()  # frees the renderer's EGL context now, not at interpreter exit
     assert len(res.frames) == 1
     frames = res.frames[0]
     assert frames.dtype == np.uint8 and frames.shape == (3, 64, 64, 3)

@@ -276,6 +276,7 @@ frames = [env.render()]
 for t in range(6):
     env.step(env.action_space.sample())
     frames.append(env.render())
+env.close()
 write_animation(np.stack(frames).astype(np.uint8), sys.argv[1], fps=5)
 """
 

@@ -1,9 +1,9 @@
 """End to end in a real headless Chromium: label by click and keyboard, undo, reload, restart.
 
-Needs Debian's chromium at /usr/bin/chromium (``.ci/run`` installs it) and fails without it
-(COSPEC_SKIP_BROWSER_TESTS=1 skips them); Playwright's own browser download does not work on
-these machines. Set COSPEC_UPDATE_SCREENSHOT=1 to refresh
-docs/img/label_page.png from the screenshot this test takes.
+The browser is, in order: COSPEC_CHROMIUM, a ``chromium`` on PATH (Debian's package), or
+Playwright's own download. ``make test`` provides one of them (scripts/provide-browser); without
+any the tests fail (COSPEC_SKIP_BROWSER_TESTS=1 skips them). Set COSPEC_UPDATE_SCREENSHOT=1 to
+refresh docs/img/label_page.png from the screenshot this test takes.
 """
 
 from __future__ import annotations
@@ -29,7 +29,6 @@ from cospec.labeling.store import LabelBatch
 from cospec.labeling.web import LabelServer, WebLabeler
 from cospec.traces import TraceSet
 
-CHROMIUM = "/usr/bin/chromium"
 ARGS = [
     "--headless",
     "--no-sandbox",
@@ -63,17 +62,29 @@ def circling(n: int, T: int = 300, seed: int = 0) -> TraceSet:
     return TraceSet(["x", "y"], np.array(out))
 
 
+def chromium_path(playwright) -> str:
+    """The Chromium to drive: COSPEC_CHROMIUM, else ``chromium`` on PATH, else Playwright's own."""
+    named = os.environ.get("COSPEC_CHROMIUM")
+    if named:
+        return named
+    found = shutil.which("chromium")
+    if found:
+        return found
+    own = playwright.chromium.executable_path
+    if Path(own).exists():
+        return own
+    pytest.fail(
+        "the browser tests need Chromium: run `make browser` (scripts/provide-browser), or set "
+        "COSPEC_SKIP_BROWSER_TESTS=1 to skip them"
+    )
+
+
 @pytest.fixture(scope="module")
 def browser():
     from playwright.sync_api import sync_playwright
 
-    if not Path(CHROMIUM).exists():
-        pytest.fail(
-            f"the browser tests need Debian's chromium at {CHROMIUM} (apt-get install -y "
-            "chromium); set COSPEC_SKIP_BROWSER_TESTS=1 to skip them"
-        )
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        b = p.chromium.launch(executable_path=chromium_path(p), args=ARGS)
         yield b
         b.close()
 

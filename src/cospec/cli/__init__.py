@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-import warnings
 
 from cospec.errors import CospecError
 
@@ -35,8 +34,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    # gpytorch still calls torch.jit.script; the deprecation notice says nothing to a user
-    warnings.filterwarnings("ignore", message=".*torch.jit.script.*is deprecated")
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -33,8 +33,11 @@ from typing import Any
 
 import mujoco
 import numpy as np
-import safety_gymnasium.world as sg_world
 import yaml
+
+from cospec.envs.quiet import import_quietly
+
+sg_world = import_quietly("safety_gymnasium.world")
 
 __all__ = ["FastResetStats", "install", "is_installed", "model_differences", "clear_model_cache"]
 

@@ -11,6 +11,7 @@ import os
 from typing import TYPE_CHECKING, Any
 
 from cospec.envs.cases import Case, get_case
+from cospec.envs.quiet import import_quietly
 from cospec.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -26,19 +27,9 @@ ENV_KWARGS = ("render_mode", "width", "height", "camera_name", "camera_id")
 DEFAULT_VECTOR_MODE = "sync"
 
 
-def _quiet_import_safety_gymnasium() -> Any:
-    """Import safety_gymnasium without the gymnasium-robotics banner it triggers."""
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        import safety_gymnasium
-    return safety_gymnasium
-
-
 def _make_base(env_id: str, episode_length: int, env_kwargs: dict[str, Any]) -> gymnasium.Env:
-    safety_gymnasium = _quiet_import_safety_gymnasium()
-    import gymnasium
+    gymnasium = import_quietly("gymnasium")
+    safety_gymnasium = import_quietly("safety_gymnasium")
     from safety_gymnasium.utils.registration import safe_registry
 
     if env_id in safe_registry:
@@ -99,7 +90,7 @@ def make(
             f"{', '.join(ENV_KWARGS)} (case options go through get_case(name, **options))"
         )
 
-    import gymnasium
+    gymnasium = import_quietly("gymnasium")
 
     from cospec.envs.signals import SignalReader
     from cospec.envs.wrappers import CaseEnv
@@ -134,7 +125,7 @@ def make_vector(
     ``mode``: ``"sync"`` (one process; the default, fastest on 2 cores) or ``"async"`` (one
     worker process per env). ``info["signal"]`` becomes an ``(num_envs, n_signals)`` array.
     """
-    import gymnasium
+    gymnasium = import_quietly("gymnasium")
 
     case = get_case(case)
     if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:

@@ -7,10 +7,12 @@ from __future__ import annotations
 
 from typing import Any, SupportsFloat
 
-import gymnasium
 import numpy as np
 
+from cospec.envs.quiet import import_quietly
 from cospec.envs.signals import SignalReader
+
+gymnasium = import_quietly("gymnasium")
 
 __all__ = ["CaseEnv", "StackedSignals"]
 

@@ -148,11 +148,18 @@ def bo_minimize(
 def _next_point(run: BORun, lo, span, seed: int, step: int, s: BOSettings, state, box=None):
     """One acquisition: unit-cube point, GP hyper-parameters, whether refit, seconds fitting."""
     import torch
-    from botorch.acquisition import LogExpectedImprovement
-    from botorch.fit import fit_gpytorch_mll
-    from botorch.models import SingleTaskGP
-    from botorch.optim import optimize_acqf
-    from gpytorch.mlls import ExactMarginalLogLikelihood
+
+    with warnings.catch_warnings():
+        # linear_operator (under gpytorch) still decorates with torch.jit.script when imported;
+        # its deprecation notice says nothing to a cospec user
+        warnings.filterwarnings(
+            "ignore", message=r".*torch\.jit\.script.* is deprecated", category=FutureWarning
+        )
+        from botorch.acquisition import LogExpectedImprovement
+        from botorch.fit import fit_gpytorch_mll
+        from botorch.models import SingleTaskGP
+        from botorch.optim import optimize_acqf
+        from gpytorch.mlls import ExactMarginalLogLikelihood
 
     k = span.size
     gen = np.random.default_rng([seed, step, 7])

@@ -69,7 +69,8 @@ def policy_curves(run_dir: Path, out: Path) -> Path:
     ax_l.set_title("Lagrange multiplier lambda")
     for ax in (ax_r, ax_c, ax_l):
         ax.set_xlabel("env steps of that method (dashed: a new outer iteration of ours)")
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:  # a short run may have nothing to plot here
+            ax.legend(fontsize=8)
     return _save(fig, out / "policy_learning_curves.png")
 
 

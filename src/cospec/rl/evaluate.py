@@ -56,66 +56,46 @@ def _formulas(agent: Any, formulas: Any) -> dict[str, Any]:
     return out
 
 
-def _eval_env(agent: Any, render: bool, env: Any) -> Any:
+def _render_env(agent: Any) -> Any:
+    """A rendering env of the agent's case; the caller closes it (its renderer holds an EGL
+    context, which must be freed while the interpreter still runs, not at its exit)."""
+    from cospec.envs import get_case, make
+
+    # navigation cases: the top-down camera shows the whole arena, not the robot's view
+    view = {"camera_name": "fixedfar"} if get_case(agent.case).scene.get("kind") == "xy" else {}
+    return make(
+        agent.case,
+        seed=agent.seed,
+        render_mode="rgb_array",
+        width=RENDER_SIZE,
+        height=RENDER_SIZE,
+        **view,
+    )
+
+
+def _eval_env(agent: Any, render: bool, env: Any) -> tuple[Any, bool]:
+    """The env to evaluate on, and whether this call made it (and so must close it)."""
     if env is not None:
-        return env
+        return env, False
     if agent.case is None:
         if agent._env is None:
             raise ConfigError("this agent was trained on a plain env; pass env= to evaluate")
         agent._obs = None  # the training episode will be rebuilt by replay before training again
-        return agent._env
-    key = "render" if render else "plain"
-    if key not in agent._eval_envs:
+        return agent._env, False
+    if render:
+        return _render_env(agent), True
+    if "plain" not in agent._eval_envs:
         from cospec.envs import make
 
-        if render:
-            from cospec.envs import get_case
-
-            # navigation cases: the top-down camera shows the whole arena, not the robot's view
-            view = (
-                {"camera_name": "fixedfar"}
-                if get_case(agent.case).scene.get("kind") == "xy"
-                else {}
-            )
-            agent._eval_envs[key] = make(
-                agent.case,
-                seed=agent.seed,
-                render_mode="rgb_array",
-                width=RENDER_SIZE,
-                height=RENDER_SIZE,
-                **view,
-            )
-        else:
-            agent._eval_envs[key] = make(agent.case, seed=agent.seed)
-    return agent._eval_envs[key]
+        agent._eval_envs["plain"] = make(agent.case, seed=agent.seed)
+    return agent._eval_envs["plain"], False
 
 
-def evaluate(
-    agent: Any,
-    n_episodes: int,
-    formulas: Any = None,
-    seed: int | None = None,
-    render_every: int = 0,
-    env: Any = None,
-) -> EvalResult:
-    """Run `n_episodes` deterministic episodes of the agent's policy.
-
-    Traces hold the signal at reset and after every step (length steps + 1); a formula's cost is
-    the number of steps after which its pointwise robustness is negative (what training
-    minimises). `formulas`: name -> formula (or text); None uses {"learned": agent.formula}.
-    Episode i resets with seed `seed + i` (seed None: derived from agent.total_steps).
-    """
-    if not isinstance(n_episodes, (int, np.integer)) or n_episodes <= 0:
-        raise ConfigError(f"n_episodes must be a positive integer, got {n_episodes!r}")
-    if render_every < 0:
-        raise ConfigError(f"render_every must be >= 0, got {render_every}")
-    from cospec.traces import TraceSet
-
-    fs = _formulas(agent, formulas)
-    env = _eval_env(agent, render_every > 0, env)
+def _run_episodes(agent: Any, env: Any, n_episodes: int, seed: int | None, render_every: int):
+    """Signals, returns, lengths, env costs, frames and seeds of ``n_episodes`` episodes."""
     base = EVAL_SEED_BASE + agent.total_steps if seed is None else int(seed)
     signals_per_ep, returns, lengths, env_costs, frames, seeds = [], [], [], [], [], []
-    for i in range(int(n_episodes)):
+    for i in range(n_episodes):
         ep_seed = base + i
         obs, info = env.reset(seed=ep_seed)
         sig = [np.asarray(info["signal"], dtype=np.float64)]
@@ -140,6 +120,38 @@ def evaluate(
         seeds.append(ep_seed)
         if render_every:
             frames.append(np.stack([np.asarray(f, dtype=np.uint8) for f in shots]))
+    return signals_per_ep, returns, lengths, env_costs, frames, seeds
+
+
+def evaluate(
+    agent: Any,
+    n_episodes: int,
+    formulas: Any = None,
+    seed: int | None = None,
+    render_every: int = 0,
+    env: Any = None,
+) -> EvalResult:
+    """Run `n_episodes` deterministic episodes of the agent's policy.
+
+    Traces hold the signal at reset and after every step (length steps + 1); a formula's cost is
+    the number of steps after which its pointwise robustness is negative (what training
+    minimises). `formulas`: name -> formula (or text); None uses {"learned": agent.formula}.
+    Episode i resets with seed `seed + i` (seed None: derived from agent.total_steps).
+    """
+    if not isinstance(n_episodes, (int, np.integer)) or n_episodes <= 0:
+        raise ConfigError(f"n_episodes must be a positive integer, got {n_episodes!r}")
+    if render_every < 0:
+        raise ConfigError(f"render_every must be >= 0, got {render_every}")
+    from cospec.traces import TraceSet
+
+    fs = _formulas(agent, formulas)
+    env, made = _eval_env(agent, render_every > 0, env)
+    try:
+        episodes = _run_episodes(agent, env, int(n_episodes), seed, render_every)
+    finally:
+        if made:
+            env.close()
+    signals_per_ep, returns, lengths, env_costs, frames, seeds = episodes
     longest = max(len(s) for s in signals_per_ep)
     traces = np.stack(
         [np.concatenate([s, np.repeat(s[-1:], longest - len(s), axis=0)]) for s in signals_per_ep]
