@@ -9,6 +9,7 @@ refresh docs/img/label_page.png from the screenshot this test takes.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import socket
@@ -139,6 +140,17 @@ def start_serve(run_dir: Path, port: int) -> subprocess.Popen:
     raise RuntimeError("cospec label serve did not come up")
 
 
+def on_screen(page, number: int, n: int) -> None:
+    """Wait until trace ``number`` (from 1) of ``n`` is current, its plot shown, labels accepted."""
+    from playwright.sync_api import expect
+
+    expect(page.locator("#trace-title")).to_have_text(f"Trace {number} of {n}")
+    expect(page.locator("#plot")).to_have_attribute(
+        "src", re.compile(rf"/trace/{number - 1}/plot\.png")
+    )
+    expect(page.locator("#btn-safe")).to_be_enabled()
+
+
 def records(run_dir: Path) -> list[tuple[int, str, str]]:
     log = LabelBatch(run_dir / "to_label" / "iter_001").log
     return [(r.index, r.label, r.labeller) for r in log.records()]
@@ -168,13 +180,14 @@ def test_label_reload_restart_and_the_loop_goes_on(tmp_path, page, browser):
 
         page.click("#btn-safe")  # by clicking
         expect(progress).to_have_text("1 of 6")
-        expect(title).to_have_text("Trace 2 of 6")
+        on_screen(page, 2, 6)
         page.keyboard.press("u")  # by keyboard
         expect(progress).to_have_text("2 of 6")
         expect(title).to_have_text("Trace 3 of 6")
         page.click("#btn-skip")
         expect(title).to_have_text("Trace 4 of 6")
         expect(page.locator("#grid .tile").nth(2)).to_have_class("tile skip")
+        on_screen(page, 4, 6)
         page.keyboard.press("s")
         expect(progress).to_have_text("3 of 6")
         expect(title).to_have_text("Trace 5 of 6")
@@ -182,6 +195,7 @@ def test_label_reload_restart_and_the_loop_goes_on(tmp_path, page, browser):
         expect(progress).to_have_text("2 of 6")
         expect(title).to_have_text("Trace 4 of 6")
         expect(page.locator("#current-label")).to_have_text("not labelled")
+        on_screen(page, 4, 6)
         page.keyboard.press("u")
         expect(progress).to_have_text("3 of 6")
 
@@ -199,6 +213,7 @@ def test_label_reload_restart_and_the_loop_goes_on(tmp_path, page, browser):
         page.locator("#given button", has_text="Trace 1").click()
         expect(title).to_have_text("Trace 1 of 6")
         expect(page.locator("#current-label")).to_have_text("safe")
+        on_screen(page, 1, 6)
         page.keyboard.press("u")
         expect(progress).to_have_text("3 of 6")
         expect(page.locator("#grid .tile").nth(0)).to_have_class("tile unsafe")
@@ -257,7 +272,7 @@ def test_label_reload_restart_and_the_loop_goes_on(tmp_path, page, browser):
             time.sleep(0.05)
         page.goto(labeler.url)
         expect(page.locator("#progress")).to_have_text("4 of 6")
-        expect(page.locator("#trace-title")).to_have_text("Trace 6 of 6")  # first one without label
+        on_screen(page, 6, 6)  # the first one without a label
         page.keyboard.press("s")
         expect(page.locator("#trace-title")).to_have_text("Trace 3 of 6")  # then the skipped one
         page.click("#btn-unsafe")
@@ -284,6 +299,7 @@ def test_token_in_the_browser(tmp_path, page):
         assert resp.status == 401 and "token" in page.content()
         page.goto(srv.url)  # the printed address carries the token; a cookie keeps it
         expect(page.locator("#progress")).to_have_text("0 of 3")
+        on_screen(page, 1, 3)
         page.keyboard.press("s")
         expect(page.locator("#progress")).to_have_text("1 of 3")
         img = page.locator("#plot")
@@ -313,3 +329,80 @@ def test_screenshot_of_the_page(tmp_path, page):
         dest = ROOT / "docs" / "img" / "label_page.png"
         dest.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(shot, dest)
+
+
+# Wraps fetch: for every label sent, what the page showed at that moment.
+RECORD_LABELS = """
+(() => {
+  const send = window.fetch.bind(window);
+  window.__labelsSent = [];
+  window.fetch = (url, opts) => {
+    if (opts && opts.method === "POST" && String(url).endsWith("/label")) {
+      const plot = document.getElementById("plot");
+      const m = (plot.getAttribute("src") || "").match(/\\/trace\\/(\\d+)\\/plot\\.png/);
+      window.__labelsSent.push({
+        index: JSON.parse(opts.body).index,
+        label: JSON.parse(opts.body).label,
+        shown: m ? Number(m[1]) : null,
+        complete: plot.complete && plot.naturalWidth > 0,
+        visible: plot.checkVisibility(),
+        title: document.getElementById("trace-title").textContent,
+      });
+    }
+    return send(url, opts);
+  };
+})();
+"""
+
+
+# At one instant: is the placeholder up, what does it say, is the plot visible?
+WHILE_LOADING = """() => {
+  const wait = document.getElementById("plot-wait");
+  return [wait !== null && wait.checkVisibility(), wait && wait.textContent,
+          document.getElementById("plot").checkVisibility()];
+}"""
+
+
+def test_labels_faster_than_plots_go_to_the_trace_on_screen(tmp_path, page):
+    """Keys pressed far faster than plots arrive (each held back 0.5 s): every label that is
+    accepted names the trace whose plot is on screen, complete and visible; the others are
+    refused, and a placeholder, never the previous plot, shows while a plot loads."""
+    from playwright.sync_api import expect
+
+    n = 12
+    open_batch(circling(n, seed=5), LabelContext(tmp_path, 1, "circle", SCENE, labeller="eve"))
+    page.add_init_script(RECORD_LABELS)
+
+    def slow_plot(route):
+        page.wait_for_timeout(500)
+        route.continue_()
+
+    page.route(re.compile(r"/plot\.png"), slow_plot)
+    keys = ["s", "u", "s", "k", "u", "u", "s"]
+    pressed = 0
+    placeholder_seen = 0
+    with LabelServer(tmp_path, port=0, labeller="eve") as srv:
+        page.goto(srv.url)
+        progress = page.locator("#progress")
+        deadline = time.monotonic() + 90
+        while progress.text_content() != f"{n} of {n}" and time.monotonic() < deadline:
+            accepted = page.evaluate("window.__labelsSent.length")
+            page.keyboard.press(keys[accepted % len(keys)])
+            pressed += 1
+            waiting, text, plot_visible = page.evaluate(WHILE_LOADING)
+            if waiting:
+                placeholder_seen += 1
+                assert not plot_visible  # never the previous trace's plot
+                assert re.fullmatch(r"Loading the plot of trace \d+…", text), text
+            page.wait_for_timeout(30)
+        expect(progress).to_have_text(f"{n} of {n}")
+        sent = page.evaluate("window.__labelsSent")
+    log = LabelBatch(tmp_path / "to_label" / "iter_001").log.records()
+    for s in sent:
+        assert s["shown"] == s["index"], s
+        assert s["complete"] and s["visible"], s
+        assert s["title"] == f"Trace {s['index'] + 1} of {n}", s
+    assert [(r.index, r.label) for r in log] == [(s["index"], s["label"]) for s in sent]
+    assert len(sent) >= n and any(s["label"] == "skip" for s in sent)
+    assert pressed > 2 * len(sent)  # most presses came while a plot was loading: refused
+    assert placeholder_seen > 0

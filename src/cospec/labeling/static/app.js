@@ -12,6 +12,8 @@
   let view = "plot";
   let chain = Promise.resolve(); // actions run one after another, in the order given
   let pending = 0;
+  // the trace whose picture each of #plot and #anim shows; null while a new one loads
+  const shownTrace = { plot: null, anim: null };
 
   // -- labeller name, remembered by the browser ---------------------------------------------
   const who = $("labeller");
@@ -54,7 +56,11 @@
 
   function enqueue(fn) {
     pending += 1;
-    chain = chain.then(fn).catch((err) => toast(err.message)).finally(() => { pending -= 1; });
+    renderReady();
+    chain = chain.then(fn).catch((err) => toast(err.message)).finally(() => {
+      pending -= 1;
+      renderReady();
+    });
   }
 
   // -- navigation -----------------------------------------------------------------------------
@@ -80,20 +86,13 @@
     cur = ((i % state.n) + state.n) % state.n;
     history.replaceState(null, "", `#t${cur + 1}`);
     $("trace-title").textContent = `Trace ${cur + 1} of ${state.n}`;
-    const plot = $("plot");
-    const src = `/api/iter/${it}/trace/${cur}/plot.png?f=${state.fingerprint}`;
-    if (plot.getAttribute("src") !== src) {
-      plot.classList.add("loading");
-      plot.src = src;
-    }
+    showPicture("plot", `/api/iter/${it}/trace/${cur}/plot.png?f=${state.fingerprint}`, cur);
     const hasAnim = state.has_anim[cur];
     $("view-toggle").hidden = !hasAnim;
-    const anim = $("anim");
     if (hasAnim) {
-      const asrc = `/api/iter/${it}/trace/${cur}/anim.gif?f=${state.fingerprint}`;
-      if (anim.getAttribute("src") !== asrc) anim.src = asrc;
+      showPicture("anim", `/api/iter/${it}/trace/${cur}/anim.gif?f=${state.fingerprint}`, cur);
     }
-    setView(hasAnim ? view : "plot", false);
+    setView(activeView(), false);
     $("summary").textContent = "";
     call(`trace/${cur}`).then((info) => {
       if (info.index === cur) $("summary").textContent = info.summary;
@@ -111,6 +110,55 @@
     }
   }
 
+  // A picture is never re-pointed at another trace: each trace's image loads into a new element,
+  // which replaces the old one only once it is complete and only if its trace is still the
+  // current one. Until then the old picture is hidden and a placeholder says what is coming.
+  function showPicture(id, src, index) {
+    const old = $(id);
+    if (shownTrace[id] === index && old.getAttribute("src") === src) return;
+    shownTrace[id] = null;
+    old.classList.add("stale");
+    const img = new Image();
+    img.id = id;
+    img.alt = old.alt;
+    img.addEventListener("load", () => {
+      if (cur !== index || shownTrace[id] === index) return; // moved on, or already shown
+      $(id).replaceWith(img);
+      shownTrace[id] = index;
+      setView(activeView(), false);
+    });
+    img.addEventListener("error", () => {
+      if (cur === index) $("plot-wait").textContent = `The picture of trace ${index + 1} did not load; press → and ← to try again.`;
+    });
+    img.src = src;
+    renderReady();
+  }
+
+  function activeView() {
+    return state.has_anim[cur] ? view : "plot";
+  }
+
+  // labels apply to the trace whose picture is on screen: not while it loads, nor while a
+  // label is still on its way to the server (the page then moves to another trace)
+  function pictureReady() {
+    return shownTrace[activeView()] === cur;
+  }
+
+  function canLabel() {
+    return !state.closed && pending === 0 && pictureReady();
+  }
+
+  function renderReady() {
+    const ready = pictureReady();
+    const wait = $("plot-wait");
+    if (!ready && !wait.textContent.startsWith("The picture")) {
+      wait.textContent = `Loading the ${activeView() === "anim" ? "animation" : "plot"} of trace ${cur + 1}…`;
+    }
+    wait.hidden = ready;
+    for (const id of ["btn-safe", "btn-unsafe", "btn-skip"]) $(id).disabled = !canLabel();
+    $("btn-undo").disabled = state.closed;
+  }
+
   function setView(v, remember = true) {
     if (remember) view = v;
     $("plot").hidden = v !== "plot";
@@ -118,6 +166,8 @@
     for (const b of document.querySelectorAll("#view-toggle button")) {
       b.classList.toggle("on", b.dataset.view === v);
     }
+    $("plot-wait").textContent = "";
+    renderReady();
   }
 
   // -- rendering ------------------------------------------------------------------------------
@@ -197,7 +247,6 @@
 
     const banner = $("banner");
     const later = state.latest_iteration !== null && state.latest_iteration > it;
-    for (const id of ["btn-safe", "btn-unsafe", "btn-skip", "btn-undo"]) $(id).disabled = state.closed;
     if (state.closed && later) {
       banner.innerHTML = `These labels were handed to the run. <a href="/iter/${state.latest_iteration}">Iteration ${state.latest_iteration} is waiting for labels →</a>`;
       banner.className = "banner info";
@@ -215,6 +264,7 @@
     }
     renderLabel();
     renderGrid();
+    renderReady();
   }
 
   function update(newState) {
@@ -224,8 +274,13 @@
 
   // -- actions --------------------------------------------------------------------------------
   function giveLabel(label) {
+    if (state.closed) return;
+    if (!canLabel()) {
+      if (!pictureReady()) toast(`Trace ${cur + 1} is still loading: label it once you see it.`);
+      return;
+    }
+    const i = cur; // the trace on screen now, whatever happens before the server answers
     enqueue(async () => {
-      const i = cur;
       update(await call("label", { index: i, label, labeller: who.value }));
       const j = nextToLabel(i);
       show(j === null ? i : j);
@@ -250,7 +305,6 @@
   for (const b of document.querySelectorAll("#view-toggle button")) {
     b.addEventListener("click", () => setView(b.dataset.view));
   }
-  $("plot").addEventListener("load", () => $("plot").classList.remove("loading"));
 
   document.addEventListener("keydown", (e) => {
     if (e.target instanceof HTMLInputElement || e.ctrlKey || e.metaKey || e.altKey) return;
@@ -267,7 +321,7 @@
     };
     if (actions[key]) {
       e.preventDefault();
-      if (state.closed && ["s", "u", "k", "z", "backspace"].includes(key)) return;
+      if (state.closed && ["z", "backspace"].includes(key)) return;
       actions[key]();
     }
   });
