@@ -195,3 +195,32 @@ def test_plot_rendered_once_into_the_batch(tmp_path):
     assert b.ensure_plot(1).stat().st_mtime_ns == mtime
     with pytest.raises(IndexError):
         b.ensure_plot(2)
+
+
+def test_counts_and_labels_in_effect_come_from_the_batch(tmp_path):
+    batch = LabelBatch.create(
+        tmp_path / "b", make_traces(5), iteration=1, case_name="circle", scene=SCENE
+    )
+    for index, label in [(0, "safe"), (1, "skip"), (2, "unsafe"), (1, "unsafe"), (0, "unsafe")]:
+        batch.give(index, label, "me")
+    batch.undo("me")  # takes back trace 0's "unsafe": its "safe" is in effect again
+    assert batch.counts() == {"safe": 1, "unsafe": 2, "skip": 0, "pending": 2}
+    assert [(r.index, r.label) for r in batch.labels_in_effect()] == [
+        (1, "unsafe"),
+        (2, "unsafe"),
+        (0, "safe"),
+    ]
+
+
+def test_plots_do_not_import_the_store():
+    """No import circle: plots take their file helpers from cospec.fileio, not from the store."""
+    import ast
+
+    import cospec.labeling.plots as plots
+    import cospec.labeling.store as store
+
+    tree = ast.parse(open(plots.__file__, encoding="utf-8").read())
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert "cospec.labeling.store" not in imported and "cospec.fileio" in imported
+    assert not {"atomic_write_bytes", "atomic_write_text"} & set(store.__all__)

@@ -17,8 +17,9 @@ from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
+from cospec.fileio import write_text
 from cospec.labeling.protocol import LabelContext, pending_batch
-from cospec.labeling.store import LabelBatch, atomic_write_text
+from cospec.labeling.store import LabelBatch
 
 if TYPE_CHECKING:
     from cospec.traces import TraceSet
@@ -194,10 +195,10 @@ class FolderLabeler:
             for i, lab in enumerate(labels):
                 cell = lab if lab in ("safe", "unsafe") else ""
                 w.writerow([i + 1, cell, batch.plot_path(i).relative_to(batch.label_dir)])
-            atomic_write_text(csv_path, buf.getvalue())
+            write_text(csv_path, buf.getvalue())
         readme = batch.label_dir / README_FILE
         if not readme.exists():
-            atomic_write_text(readme, _readme(batch))
+            write_text(readme, _readme(batch))
 
 
 def _readme(batch: LabelBatch) -> str:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from cospec.errors import ConfigError
-from cospec.labeling.store import atomic_write_bytes
+from cospec.fileio import write_bytes
 
 __all__ = ["xy_columns", "trace_figure", "trace_png", "save_trace_plot", "write_animation"]
 
@@ -195,7 +195,7 @@ def save_trace_plot(
     path: Path, trace: np.ndarray, signals: Sequence[str], scene: dict, title: str | None = None
 ) -> Path:
     """Write the PNG plot of one trace to ``path`` atomically."""
-    return atomic_write_bytes(Path(path), trace_png(trace, signals, scene, title))
+    return write_bytes(Path(path), trace_png(trace, signals, scene, title))
 
 
 def write_animation(frames: np.ndarray, path: Path, fps: float = 10.0) -> Path:
@@ -220,4 +220,4 @@ def write_animation(frames: np.ndarray, path: Path, fps: float = 10.0) -> Path:
         loop=0,
         optimize=False,
     )
-    return atomic_write_bytes(Path(path), buf.getvalue())
+    return write_bytes(Path(path), buf.getvalue())

@@ -38,8 +38,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cospec.errors import CospecError
-from cospec.fileio import write_bytes as atomic_write_bytes
-from cospec.fileio import write_text as atomic_write_text
+from cospec.fileio import write_bytes, write_text
 
 if TYPE_CHECKING:
     from cospec.traces import TraceSet
@@ -56,8 +55,6 @@ __all__ = [
     "label_dir_for",
     "animation_path",
     "find_batches",
-    "atomic_write_bytes",
-    "atomic_write_text",
     "now_iso",
     "next_to_label",
 ]
@@ -333,7 +330,7 @@ class LabelBatch:
             "created": now_iso(),
         }
         # meta.json last: its presence marks a complete batch
-        atomic_write_text(label_dir / META_FILE, json.dumps(meta, indent=2) + "\n")
+        write_text(label_dir / META_FILE, json.dumps(meta, indent=2) + "\n")
         batch = cls(label_dir)
         batch._traces = traces
         return batch
@@ -379,6 +376,23 @@ class LabelBatch:
         """How many traces have a safe/unsafe label."""
         labels = self.labels() if labels is None else labels
         return sum(lab in GIVEN for lab in labels)
+
+    def counts(self, labels: list[str | None] | None = None) -> dict[str, int]:
+        """How many traces are labelled safe, unsafe, skipped, and how many have no label."""
+        labels = self.labels() if labels is None else labels
+        return {
+            "safe": labels.count("safe"),
+            "unsafe": labels.count("unsafe"),
+            "skip": labels.count("skip"),
+            "pending": labels.count(None),
+        }
+
+    def labels_in_effect(self, records: list[LabelRecord] | None = None) -> list[LabelRecord]:
+        """The record behind each trace's current label, the most recent first."""
+        records = self.log.records() if records is None else records
+        position = {id(r): k for k, r in enumerate(records)}
+        current = [r for r in current_records(records, self.n) if r is not None]
+        return sorted(current, key=lambda r: position[id(r)], reverse=True)
 
     def is_complete(self, labels: list[str | None] | None = None) -> bool:
         """True when every trace is labelled safe or unsafe."""
@@ -427,7 +441,7 @@ class LabelBatch:
             safe = np.array([lab == "safe" for lab in labels], dtype=bool)
             if self.closed is None:
                 record = {"time": now_iso(), "labels": [str(lab) for lab in labels]}
-                atomic_write_text(self.label_dir / CLOSED_FILE, json.dumps(record) + "\n")
+                write_text(self.label_dir / CLOSED_FILE, json.dumps(record) + "\n")
             return safe
 
     def wait(
@@ -493,7 +507,7 @@ class LabelBatch:
                     self.scene,
                     title=f"{self.case_name} · iteration {self.iteration} · trace {index + 1}",
                 )
-                atomic_write_bytes(path, png)
+                write_bytes(path, png)
         return path
 
 
