@@ -54,7 +54,7 @@ def test_stl_eval_on_the_paper_traces(capsys):
         (["stl", "eval", "G(x < a)", "--signals", "x", "--traces", "{npz}", "--set", "a"],
          "--set expects NAME=VALUE"),
         (["stl", "eval", "G(x < a)", "--signals", "x", "--traces", "{npz}"], "unbound parameter"),
-        (["stl", "eval", "G(x < 1)", "--signals", "x", "--traces", "missing.npz"], "no such trace file"),
+        (["stl", "eval", "G(x < 1)", "--signals", "x", "--traces", "missing.npz"], "missing.npz: no such file"),
         (["run", "nonexistent"], "unknown case 'nonexistent'; known cases: circle"),
         (["run"], "give a CASE"),
         (["run", "circle", "--resume", "{tmp}"], "holds no run"),

@@ -12,7 +12,7 @@ import pytest
 from cospec.envs import CASES, Case, get_case, load_case, oracle_labels
 from cospec.envs.cases import GOAL_HAZARD_CENTRES, goal_template
 from cospec.envs.signals import parse_source
-from cospec.errors import ConfigError
+from cospec.errors import ConfigError, InputFileError
 from cospec.stl import robustness
 from cospec.traces import TraceSet, load_paper_traces
 
@@ -188,11 +188,11 @@ def test_bad_yaml_names_the_field(tmp_path, change, field):
 
 
 def test_missing_and_unparsable_yaml(tmp_path):
-    with pytest.raises(ConfigError, match="does not exist"):
+    with pytest.raises(InputFileError, match="nope.yaml: no such file"):
         load_case(tmp_path / "nope.yaml")
     p = tmp_path / "x.yaml"
     p.write_text("env_id: [unclosed\n")
-    with pytest.raises(ConfigError, match="not valid YAML"):
+    with pytest.raises(InputFileError, match=r"x\.yaml: not valid YAML \(line 2, column 1"):
         load_case(p)
     p.write_text("env_id: X\n")
     with pytest.raises(ConfigError, match="missing required"):

@@ -159,13 +159,13 @@ def test_crash_mid_write_keeps_previous_file(tmp_path: Path, monkeypatch) -> Non
 
 
 def test_load_errors_are_clear(tmp_path: Path) -> None:
-    with pytest.raises(FileNotFoundError, match="no trace set"):
+    with pytest.raises(FileNotFoundError, match="nothing.npz: no such file"):
         TraceSet.load(tmp_path / "nothing.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="not a readable .npz"):
         TraceSet.load(tmp_path / "junk.npz")
     np.savez(tmp_path / "partial.npz", traces=np.zeros((1, 2, 1)))
-    with pytest.raises(ValueError, match="missing keys"):
+    with pytest.raises(ValueError, match="missing arrays"):
         TraceSet.load(tmp_path / "partial.npz")
     np.savez(tmp_path / "paper.npz", safe=np.zeros((1, 2, 1)), unsafe=np.zeros((1, 2, 1)))
     with pytest.raises(ValueError, match="load_paper_traces"):

@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from cospec.fileio import atomic_write, json_default, write_json
+from cospec.errors import InputFileError
+from cospec.fileio import atomic_write, json_default, read_npz, write_json
 
 __all__ = ["TraceSet", "load_paper_traces", "SAFE", "UNSAFE", "UNLABELLED"]
 
@@ -343,39 +344,36 @@ class TraceSet:
     def load(cls, path: str | os.PathLike[str]) -> TraceSet:
         """Read a set written by :meth:`save`; says what is wrong with a bad file."""
         npz_path = _npz_path(path)
-        if not npz_path.exists():
-            raise FileNotFoundError(f"no trace set at {npz_path}")
-        try:
-            with np.load(npz_path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except Exception as exc:  # zipfile / format errors
-            raise ValueError(f"{npz_path} is not a readable .npz file: {exc}") from exc
+        data = read_npz(npz_path)
         if "safe" in data and "unsafe" in data and "traces" not in data:
-            raise ValueError(
-                f"{npz_path} is in the paper's format (keys safe/unsafe); "
-                "read it with cospec.traces.load_paper_traces"
+            raise InputFileError(
+                npz_path,
+                "in the paper's format (arrays safe/unsafe), not a cospec trace set; "
+                "read it with cospec.traces.load_paper_traces (cospec fit: --paper --oracle)",
             )
         missing = [k for k in _NPZ_KEYS if k not in data]
         if missing:
-            raise ValueError(f"{npz_path} is not a cospec trace set: missing keys {missing}")
+            raise InputFileError(npz_path, f"not a cospec trace set: missing arrays {missing}")
         fmt = str(data["format"])
         if fmt != f"{FORMAT}/{FORMAT_VERSION}":
-            raise ValueError(f"{npz_path} has format {fmt!r}; expected {FORMAT}/{FORMAT_VERSION}")
+            raise InputFileError(
+                npz_path, f"has format {fmt!r}; expected {FORMAT}/{FORMAT_VERSION}"
+            )
         signals = [str(s) for s in data["signals"].reshape(-1)]
         traces = data["traces"]
         if traces.ndim != 3 or traces.shape[2] != len(signals):
-            raise ValueError(
-                f"{npz_path}: traces shape {traces.shape} does not match {len(signals)} "
-                f"signal names {signals}"
+            raise InputFileError(
+                npz_path,
+                f"traces shape {traces.shape} does not match {len(signals)} signal names {signals}",
             )
         try:
             provenance = json.loads(str(data["provenance"]))
         except json.JSONDecodeError as exc:
-            raise ValueError(f"{npz_path}: provenance is not valid JSON: {exc}") from exc
+            raise InputFileError(npz_path, f"provenance is not valid JSON ({exc})") from None
         try:
             return cls(signals, traces, data["labels"], data["lengths"], provenance)
         except ValueError as exc:
-            raise ValueError(f"{npz_path}: {exc}") from exc
+            raise InputFileError(npz_path, str(exc)) from None
 
 
 def _npz_path(path: str | os.PathLike[str]) -> Path:
@@ -390,17 +388,17 @@ def load_paper_traces(path: str | os.PathLike[str], source: str = "paper") -> Tr
     (``paper_split``, ``paper_index``); label the set with a labeler before fitting.
     """
     p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f"no paper trace file at {p}")
-    with np.load(p, allow_pickle=False) as z:
-        missing = [k for k in ("safe", "unsafe", "signals") if k not in z.files]
-        if missing:
-            raise ValueError(f"{p} lacks keys {missing}; expected safe, unsafe, signals")
-        safe, unsafe = z["safe"], z["unsafe"]
-        signals = [str(s) for s in z["signals"].reshape(-1)]
+    z = read_npz(p)
+    missing = [k for k in ("safe", "unsafe", "signals") if k not in z]
+    if missing:
+        raise InputFileError(
+            p, f"lacks the arrays {missing}; the paper's files hold safe, unsafe, signals"
+        )
+    safe, unsafe = z["safe"], z["unsafe"]
+    signals = [str(s) for s in z["signals"].reshape(-1)]
     for key, arr in (("safe", safe), ("unsafe", unsafe)):
         if arr.ndim != 3 or arr.shape[2] != len(signals):
-            raise ValueError(f"{p}: {key} has shape {arr.shape}; expected (n, T, {len(signals)})")
+            raise InputFileError(p, f"{key} has shape {arr.shape}; expected (n, T, {len(signals)})")
     if safe.shape[1] != unsafe.shape[1]:
         parts = [TraceSet(signals, safe), TraceSet(signals, unsafe)]
         traces = TraceSet.concat(parts)

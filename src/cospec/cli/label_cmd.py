@@ -54,10 +54,12 @@ def _run_dir(path: Path) -> Path:
 
 def _serve(args: argparse.Namespace) -> int:
     from cospec.labeling.protocol import default_labeller
-    from cospec.labeling.store import find_batches
+    from cospec.labeling.store import LabelBatch, find_batches
     from cospec.labeling.web.server import DEFAULT_PORT, LabelServer
 
     run_dir = _run_dir(args.dir)
+    for label_dir in find_batches(run_dir).values():
+        LabelBatch(label_dir)  # a damaged batch is reported now, naming its file
     server = LabelServer(
         run_dir,
         host=args.host,

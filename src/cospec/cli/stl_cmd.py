@@ -55,20 +55,24 @@ def _assignments(items: list[str]) -> dict[str, float]:
 
 def load_trace_arrays(path: Path) -> tuple[np.ndarray, np.ndarray | None, list[str]]:
     """Traces, lengths (or None) and a name per trace from an .npz file."""
-    if not path.exists():
-        raise FileNotFoundError(f"no such trace file: {path}")
-    with np.load(path, allow_pickle=False) as data:
-        keys = set(data.files)
-        if "traces" in keys:
-            lengths = data["lengths"] if "lengths" in keys else None
-            traces = data["traces"]
-            return traces, lengths, [str(i) for i in range(len(traces))]
-        if {"safe", "unsafe"} <= keys:
-            safe, unsafe = data["safe"], data["unsafe"]
-            names = [f"safe[{i}]" for i in range(len(safe))]
-            names += [f"unsafe[{i}]" for i in range(len(unsafe))]
+    from cospec.errors import InputFileError
+    from cospec.fileio import read_npz
+
+    data = read_npz(path)
+    if "traces" in data:
+        traces = data["traces"]
+        return traces, data.get("lengths"), [str(i) for i in range(len(traces))]
+    if "safe" in data and "unsafe" in data:
+        safe, unsafe = data["safe"], data["unsafe"]
+        names = [f"safe[{i}]" for i in range(len(safe))]
+        names += [f"unsafe[{i}]" for i in range(len(unsafe))]
+        try:
             return np.concatenate([safe, unsafe]), None, names
-    raise ConfigError(f"{path}: expected an array 'traces' or arrays 'safe' and 'unsafe'")
+        except ValueError as exc:
+            raise InputFileError(path, f"safe and unsafe do not stack ({exc})") from None
+    raise InputFileError(
+        path, f"holds the arrays {sorted(data)}; expected 'traces' or 'safe' and 'unsafe'"
+    )
 
 
 def run_eval(args: argparse.Namespace) -> int:

@@ -249,13 +249,7 @@ def case_from_dict(data: Mapping[str, Any], source: str = "case") -> Case:
 
 def load_case(path: str | os.PathLike[str]) -> Case:
     """Read a case from a YAML file; a bad or missing field gives a ConfigError naming it."""
-    import yaml
+    from cospec.fileio import read_yaml
 
     p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"case file {p} does not exist")
-    try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"case file {p} is not valid YAML: {exc}") from exc
-    return case_from_dict(data, source=str(p))
+    return case_from_dict(read_yaml(p), source=str(p))

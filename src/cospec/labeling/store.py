@@ -37,8 +37,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cospec.errors import CospecError
-from cospec.fileio import write_bytes, write_text
+from cospec.errors import CospecError, InputFileError
+from cospec.fileio import read_json_object, write_bytes, write_text
 
 if TYPE_CHECKING:
     from cospec.traces import TraceSet
@@ -276,17 +276,12 @@ class LabelBatch:
     def __init__(self, label_dir: Path) -> None:
         self.label_dir = Path(label_dir)
         meta_path = self.label_dir / META_FILE
-        try:
-            self.meta: dict[str, Any] = json.loads(meta_path.read_text())
-        except FileNotFoundError:
-            raise CospecError(
-                f"{self.label_dir} holds no batch to label (no {META_FILE})"
-            ) from None
-        except json.JSONDecodeError as exc:
-            raise CospecError(f"{meta_path} is not valid JSON: {exc}") from None
+        if not meta_path.exists():
+            raise InputFileError(self.label_dir, f"holds no batch to label (no {META_FILE})")
+        self.meta: dict[str, Any] = read_json_object(meta_path)
         for key in ("n", "iteration", "scene", "signals", "fingerprint"):
             if key not in self.meta:
-                raise CospecError(f"{meta_path} lacks the field {key!r}")
+                raise InputFileError(meta_path, f"lacks the field {key!r}")
         self.n = int(self.meta["n"])
         self.log = LabelLog(self.label_dir / LOG_FILE, self.n)
         self._traces: TraceSet | None = None

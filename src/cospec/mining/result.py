@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -10,7 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from cospec.fileio import write_json
+from cospec.errors import InputFileError
+from cospec.fileio import read_json_object, write_json
 
 __all__ = ["FitResult"]
 
@@ -85,13 +85,8 @@ class FitResult:
     def load(cls, path: str | os.PathLike[str]) -> FitResult:
         """Read a result written by :meth:`save`."""
         p = Path(path)
-        if not p.exists():
-            raise FileNotFoundError(f"no fit result at {p}")
-        try:
-            d = json.loads(p.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{p} is not valid JSON: {exc}") from exc
+        d = read_json_object(p)
         try:
             return cls.from_dict(d)
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"{p} is not a cospec fit result: {exc}") from exc
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputFileError(p, f"not a cospec fit result ({exc!r})") from None

@@ -6,7 +6,8 @@ import csv
 from pathlib import Path
 from typing import Any
 
-from cospec.fileio import read_json
+from cospec.errors import InputFileError
+from cospec.fileio import read_json, read_json_object
 from cospec.loop.rundir import BASELINE_KINDS, RunDir
 
 METHOD_LABELS = {
@@ -39,8 +40,8 @@ def read_csv(path: Path) -> list[dict[str, float]]:
 def summary(run_dir: Path) -> dict[str, Any]:
     path = RunDir(run_dir).summary
     if not path.exists():
-        raise FileNotFoundError(f"{run_dir} has no summary.json: is the run finished?")
-    return read_json(path)
+        raise InputFileError(run_dir, "holds no summary.json: is the run finished?")
+    return read_json_object(path)
 
 
 def fits(run_dir: Path) -> list[dict[str, Any]]:

@@ -22,6 +22,12 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
+def _legend(ax, **kwargs) -> None:
+    """A legend when the axes have labelled lines; a short run may have none to show."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8, **kwargs)
+
+
 def bo_curves(run_dir: Path, out: Path) -> Path:
     """Best balanced misclassification rate so far against evaluations, one line per iteration."""
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -36,7 +42,7 @@ def bo_curves(run_dir: Path, out: Path) -> Path:
     ax.set_ylabel("best balanced MCR so far")
     ax.set_title("Upper level: BO learning curve per outer iteration")
     ax.set_ylim(bottom=0)
-    ax.legend(fontsize=8, ncol=2)
+    _legend(ax, ncol=2)
     return _save(fig, out / "bo_learning_curves.png")
 
 
@@ -69,8 +75,7 @@ def policy_curves(run_dir: Path, out: Path) -> Path:
     ax_l.set_title("Lagrange multiplier lambda")
     for ax in (ax_r, ax_c, ax_l):
         ax.set_xlabel("env steps of that method (dashed: a new outer iteration of ours)")
-        if ax.get_legend_handles_labels()[0]:  # a short run may have nothing to plot here
-            ax.legend(fontsize=8)
+        _legend(ax)
     return _save(fig, out / "policy_learning_curves.png")
 
 

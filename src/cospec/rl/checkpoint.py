@@ -7,6 +7,7 @@ from typing import Any
 
 import torch
 
+from cospec.errors import InputFileError, MissingFileError
 from cospec.fileio import atomic_write
 
 
@@ -18,9 +19,15 @@ def save_state(state: dict[str, Any], path: str | Path) -> Path:
 
 
 def load_state(path: str | Path) -> dict[str, Any]:
-    """Read a state written by save_state; a missing file raises FileNotFoundError."""
+    """Read a state written by save_state; InputFileError (MissingFileError) naming a bad file."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}")
-    # our own files hold numpy arrays and plain Python objects besides tensors
-    return torch.load(path, map_location="cpu", weights_only=False)
+        raise MissingFileError(path)
+    try:
+        # our own files hold numpy arrays and plain Python objects besides tensors
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # pickle, zip and torch's own format errors
+        raise InputFileError(path, f"not a readable cospec checkpoint ({exc})") from None
+    if not isinstance(state, dict):
+        raise InputFileError(path, f"holds a {type(state).__name__}, not a cospec checkpoint")
+    return state

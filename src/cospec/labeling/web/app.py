@@ -35,6 +35,7 @@ with warnings.catch_warnings():
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from cospec.errors import InputFileError
 from cospec.labeling.store import (
     BatchClosedError,
     LabelBatch,
@@ -123,7 +124,10 @@ class LabelSite:
             raise ApiError(404, f"there is no batch for iteration {it} in this run")
         b = self._batches.get(it)
         if b is None or b.label_dir != found[it]:
-            b = self._batches[it] = LabelBatch(found[it])
+            try:
+                b = self._batches[it] = LabelBatch(found[it])
+            except InputFileError as exc:  # a damaged meta.json: say which, not "internal"
+                raise ApiError(500, str(exc)) from None
         return b
 
     def state(self, b: LabelBatch) -> dict[str, Any]:
