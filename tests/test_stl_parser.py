@@ -91,7 +91,7 @@ def test_precedence():
     [
         ("G(x <", 6, "expected a number, signal or parameter"),
         ("G(not((x < a) or x > b)", 24, "expected ')'"),
-        ("x == 1", 3, "'==' predicates are not supported"),
+        ("x != 1", 3, "not-equal is written '!=='"),
         ("F[3:1](x > 0)", 5, "empty interval"),
         ("F[0:1.5](x > 0)", 5, "whole numbers of steps"),
         ("x > 1 $ y", 7, "unexpected character '$'"),

@@ -144,7 +144,7 @@ def test_batched_parameters_equal_one_binding_at_a_time():
 
 def test_pushdown_equals_plain_evaluation():
     """The reduction pushed into G equals the full time-series evaluation, with lengths too."""
-    from cospec.stl.semantics import Context, eval_formula
+    from cospec.stl.semantics import Context, evaluate
 
     rng = np.random.default_rng(1)
     traces = rng.normal(size=(15, 40, 3))
@@ -159,7 +159,7 @@ def test_pushdown_equals_plain_evaluation():
     fast = robustness(f, traces, params=P, lengths=lengths)
     valid = np.arange(40)[None] < lengths[:, None]
     ctx = Context.from_traces(traces, P, {n: i for i, n in enumerate(f.parameters)}, valid)
-    slow = np.broadcast_to(eval_formula(f.tree, ctx), (5, 15, 40))[..., 0]
+    slow = np.broadcast_to(evaluate(f.tree, ctx), (5, 15, 40))[..., 0]
     np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-12)
 
 

@@ -1,25 +1,71 @@
 """The formula tree: immutable nodes for arithmetic expressions and STL formulas.
 
 Nodes are frozen dataclasses, so two trees compare equal exactly when they have the same shape
-and the same numbers. Printing lives here too (``to_text``), so that ``parse(to_text(node))``
-rebuilds the same tree.
+and the same numbers. Each node type is registered with the names of its child fields; the
+generic traversal (``children``, ``walk``, ``rebuild``) reads that table, and every other
+operation on trees (printing in :mod:`cospec.stl.printer`, the robustness definition in
+:mod:`cospec.stl.semantics`, the exact speed-ups in :mod:`cospec.stl.fast`) is a
+:class:`Dispatch` table from node type to a function.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+# Child fields of each registered node type. A field holds a node, a tuple of nodes (And, Or)
+# or None (an unbounded interval).
+CHILD_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def node(*child_fields: str):
+    """Class decorator: a frozen dataclass node whose children live in ``child_fields``."""
+
+    def register(cls):
+        cls = dataclass(frozen=True)(cls)
+        CHILD_FIELDS[cls] = child_fields
+        return cls
+
+    return register
+
+
+class Dispatch:
+    """A table from node type to a function, called as ``table(node, *args)``.
+
+    ``default`` (if given) handles types without an entry of their own.
+    """
+
+    def __init__(self, name: str, default: Callable | None = None):
+        self.name = name
+        self.table: dict[type, Callable] = {}
+        self.default = default
+
+    def register(self, *types: type):
+        def add(fn):
+            for t in types:
+                self.table[t] = fn
+            return fn
+
+        return add
+
+    def __call__(self, n, *args, **kwargs):
+        fn = self.table.get(type(n), self.default)
+        if fn is None:
+            raise TypeError(f"{self.name}: no rule for {type(n).__name__} ({n!r})")
+        return fn(n, *args, **kwargs)
+
 
 # ---------------------------------------------------------------------------- expressions
 
 
-@dataclass(frozen=True)
+@node()
 class Num:
     """A number."""
 
     value: float
 
 
-@dataclass(frozen=True)
+@node()
 class Signal:
     """A signal, by name and by its column in the traces."""
 
@@ -27,21 +73,21 @@ class Signal:
     index: int
 
 
-@dataclass(frozen=True)
+@node()
 class Param:
     """An unknown parameter of a pSTL template."""
 
     name: str
 
 
-@dataclass(frozen=True)
+@node("arg")
 class Neg:
     """Unary minus."""
 
     arg: Expr
 
 
-@dataclass(frozen=True)
+@node("left", "right")
 class BinOp:
     """``left op right`` with op one of ``+ - * /``."""
 
@@ -50,7 +96,7 @@ class BinOp:
     right: Expr
 
 
-@dataclass(frozen=True)
+@node("arg")
 class Func:
     """``abs(arg)``, ``sqrt(arg)`` or ``exp(arg)``."""
 
@@ -58,7 +104,7 @@ class Func:
     arg: Expr
 
 
-@dataclass(frozen=True)
+@node("base", "exponent")
 class Pow:
     """``base ** exponent`` (``infix``) or ``pow(base, exponent)``."""
 
@@ -70,216 +116,234 @@ class Pow:
 Expr = Num | Signal | Param | Neg | BinOp | Func | Pow
 EXPR_TYPES = (Num, Signal, Param, Neg, BinOp, Func, Pow)
 
+# ---------------------------------------------------------------------------- intervals
+
+
+@node("lo", "hi")
+class Interval:
+    """A step interval ``[lo:hi]``; each bound is a whole ``Num`` or a ``Param``."""
+
+    lo: Expr
+    hi: Expr
+
+
 # ---------------------------------------------------------------------------- formulas
 
 
-@dataclass(frozen=True)
+@node()
 class Const:
     """``true`` (robustness +inf) or ``false`` (robustness -inf)."""
 
     value: bool
 
 
-@dataclass(frozen=True)
+@node("left", "right")
 class Pred:
-    """``left op right`` with op one of ``< <= > >=``."""
+    """``left op right`` with op one of ``< <= > >= == !==``."""
 
     op: str
     left: Expr
     right: Expr
 
 
-@dataclass(frozen=True)
+@node("arg")
 class Not:
     arg: Node
 
 
-@dataclass(frozen=True)
+@node("args")
 class And:
     """Conjunction of two or more formulas (flattened: ``a and b and c`` is one node)."""
 
     args: tuple
 
 
-@dataclass(frozen=True)
+@node("args")
 class Or:
     """Disjunction of two or more formulas (flattened)."""
 
     args: tuple
 
 
-@dataclass(frozen=True)
+@node("left", "right")
 class Implies:
     left: Node
     right: Node
 
 
-Interval = tuple | None  # (a, b) in steps, or None for unbounded
+@node("left", "right")
+class Iff:
+    """``left iff right``: robustness ``-|left - right|``."""
+
+    left: Node
+    right: Node
 
 
-@dataclass(frozen=True)
+@node("left", "right")
+class Xor:
+    """``left xor right``: robustness ``|left - right|``."""
+
+    left: Node
+    right: Node
+
+
+@node("arg", "interval")
 class Always:
+    """``G``: minimum over ``[t+a, t+b]`` (unbounded: to the end)."""
+
     arg: Node
-    interval: Interval = None
+    interval: Interval | None = None
 
 
-@dataclass(frozen=True)
+@node("arg", "interval")
 class Eventually:
+    """``F``: maximum over ``[t+a, t+b]``."""
+
     arg: Node
-    interval: Interval = None
+    interval: Interval | None = None
 
 
-@dataclass(frozen=True)
+@node("arg", "interval")
+class Historically:
+    """``H``: minimum over ``[t-b, t-a]`` (unbounded: from the start)."""
+
+    arg: Node
+    interval: Interval | None = None
+
+
+@node("arg", "interval")
+class Once:
+    """``O``: maximum over ``[t-b, t-a]``."""
+
+    arg: Node
+    interval: Interval | None = None
+
+
+@node("left", "right", "interval")
 class Until:
     """Strict until, as rtamt: ``left`` must hold on ``[t, t')``, ``right`` at ``t'``."""
 
     left: Node
     right: Node
-    interval: Interval = None
+    interval: Interval | None = None
 
 
-Node = Const | Pred | Not | And | Or | Implies | Always | Eventually | Until
+@node("left", "right", "interval")
+class Since:
+    """Past mirror of until: ``right`` at ``t' <= t``, ``left`` on ``(t', t]``."""
+
+    left: Node
+    right: Node
+    interval: Interval | None = None
+
+
+@node("left", "right", "interval")
+class Unless:
+    """Weak until, as rtamt: ``G[0:b](left) or (left U[a:b] right)``."""
+
+    left: Node
+    right: Node
+    interval: Interval | None = None
+
+
+@node("arg")
+class Next:
+    """``next``: the value at ``t+1``; past the end ``+inf`` (``strong``: ``-inf``)."""
+
+    arg: Node
+    strong: bool = False
+
+
+@node("arg")
+class Prev:
+    """``prev``: the value at ``t-1``; before the start ``+inf`` (``strong``: ``-inf``)."""
+
+    arg: Node
+    strong: bool = False
+
+
+@node("arg")
+class Rise:
+    """``rise``: ``min(-prev_strong(arg), arg)``: false before, true now."""
+
+    arg: Node
+
+
+@node("arg")
+class Fall:
+    """``fall``: ``min(prev(arg), -arg)``: true before, false now."""
+
+    arg: Node
+
+
+Node = (
+    Const | Pred | Not | And | Or | Implies | Iff | Xor | Always | Eventually | Historically
+    | Once | Until | Since | Unless | Next | Prev | Rise | Fall
+)  # fmt: skip
 
 # ---------------------------------------------------------------------------- traversal
 
 
-def children(node) -> tuple:
-    """The direct sub-nodes (formulas or expressions) of a node."""
-    if isinstance(node, (Num, Signal, Param, Const)):
-        return ()
-    if isinstance(node, (Neg, Func, Not, Always, Eventually)):
-        return (node.arg,)
-    if isinstance(node, (BinOp, Pred, Implies, Until)):
-        return (node.left, node.right)
-    if isinstance(node, Pow):
-        return (node.base, node.exponent)
-    if isinstance(node, (And, Or)):
-        return node.args
-    raise TypeError(f"not a formula node: {node!r}")
+def _fields(n) -> tuple[str, ...]:
+    try:
+        return CHILD_FIELDS[type(n)]
+    except KeyError:
+        raise TypeError(f"not a formula node: {n!r}") from None
 
 
-def walk(node):
+def children(n) -> tuple:
+    """The direct sub-nodes (formulas, expressions, intervals) of a node."""
+    out: list = []
+    for name in _fields(n):
+        value = getattr(n, name)
+        if type(value) is tuple:
+            out.extend(value)
+        elif value is not None:
+            out.append(value)
+    return tuple(out)
+
+
+def walk(n):
     """All nodes of a tree, parents before children, left to right."""
-    yield node
-    for child in children(node):
+    yield n
+    for child in children(n):
         yield from walk(child)
 
 
-def substitute(node, values: dict[str, float]):
-    """A copy of the tree with the named parameters replaced by numbers."""
-    if isinstance(node, Param):
-        return Num(float(values[node.name])) if node.name in values else node
-    if isinstance(node, (Num, Signal, Const)):
-        return node
-    if isinstance(node, Neg):
-        return Neg(substitute(node.arg, values))
-    if isinstance(node, BinOp):
-        return BinOp(node.op, substitute(node.left, values), substitute(node.right, values))
-    if isinstance(node, Func):
-        return Func(node.name, substitute(node.arg, values))
-    if isinstance(node, Pow):
-        return Pow(substitute(node.base, values), substitute(node.exponent, values), node.infix)
-    if isinstance(node, Pred):
-        return Pred(node.op, substitute(node.left, values), substitute(node.right, values))
-    if isinstance(node, Not):
-        return Not(substitute(node.arg, values))
-    if isinstance(node, (And, Or)):
-        return type(node)(tuple(substitute(a, values) for a in node.args))
-    if isinstance(node, Implies):
-        return Implies(substitute(node.left, values), substitute(node.right, values))
-    if isinstance(node, (Always, Eventually)):
-        return type(node)(substitute(node.arg, values), node.interval)
-    if isinstance(node, Until):
-        return Until(substitute(node.left, values), substitute(node.right, values), node.interval)
-    raise TypeError(f"not a formula node: {node!r}")
-
-
-# ---------------------------------------------------------------------------- printing
-
-# Binding strength, loosest first. A binary connective inside another is always parenthesised,
-# which reads unambiguously and pastes into tools whose precedence differs (rtamt).
-_PREC = {Implies: 1, Or: 2, And: 3, Until: 4}
-_UNARY_PREC = 5  # not, G, F
-_ATOM_PREC = 6
-
-
-def _fmt_num(value: float, digits: int | None) -> str:
-    if value == float("inf"):
-        return "inf"
-    if digits is not None:
-        text = f"{value:.{digits}g}"
-        if "e" not in text and "." not in text and "inf" not in text and "nan" not in text:
-            text += ".0"
-        return text
-    return repr(float(value))
-
-
-def _fmt_interval(interval: Interval) -> str:
-    if interval is None:
-        return ""
-    return f"[{interval[0]}:{interval[1]}]"
-
-
-def expr_text(e, digits: int | None = None, prec: int = 0) -> str:
-    """Text of an arithmetic expression; ``prec`` is the binding the context needs."""
-    if isinstance(e, Num):
-        text = _fmt_num(e.value, digits)
-        # a negative literal is printed as unary minus
-        return f"({text})" if e.value < 0 and prec > 1 else text
-    if isinstance(e, (Signal, Param)):
-        return e.name
-    if isinstance(e, Neg):
-        text = "-" + expr_text(e.arg, digits, 3)
-        return f"({text})" if prec > 3 else text
-    if isinstance(e, BinOp):
-        p = 1 if e.op in "+-" else 2
-        text = f"{expr_text(e.left, digits, p)} {e.op} {expr_text(e.right, digits, p + 1)}"
-        return f"({text})" if prec > p else text
-    if isinstance(e, Func):
-        return f"{e.name}({expr_text(e.arg, digits)})"
-    if isinstance(e, Pow):
-        if not e.infix:
-            return f"pow({expr_text(e.base, digits)}, {expr_text(e.exponent, digits)})"
-        exponent = e.exponent
-        if isinstance(exponent, Num) and float(exponent.value).is_integer():
-            exp_text = (
-                str(int(exponent.value)) if exponent.value >= 0 else f"({int(exponent.value)})"
-            )
+def rebuild(n, fn: Callable):
+    """A copy of ``n`` with ``fn`` applied to each direct child (the node itself if unchanged)."""
+    changes = {}
+    for name in _fields(n):
+        value = getattr(n, name)
+        if type(value) is tuple:
+            new = tuple(fn(v) for v in value)
+        elif value is not None:
+            new = fn(value)
         else:
-            exp_text = expr_text(exponent, digits, 4)
-        text = f"{expr_text(e.base, digits, 5)}**{exp_text}"
-        return f"({text})" if prec > 4 else text
-    raise TypeError(f"not an expression node: {e!r}")
+            continue
+        if new != value:
+            changes[name] = new
+    return replace(n, **changes) if changes else n
 
 
-def to_text(node, digits: int | None = None, prec: int = 0) -> str:
-    """Text of a formula, in the syntax ``cospec.stl.parse`` (and mostly rtamt) reads.
+_substitute = Dispatch("substitute", lambda n, values: rebuild(n, lambda c: _substitute(c, values)))
 
-    ``digits`` rounds numbers to that many significant digits for display; the default prints
-    every float exactly (shortest repr), so the text parses back to the same tree.
-    """
-    if isinstance(node, Const):
-        return "true" if node.value else "false"
-    if isinstance(node, Pred):
-        text = f"{expr_text(node.left, digits)} {node.op} {expr_text(node.right, digits)}"
-        return f"({text})" if prec > 0 else text
-    if isinstance(node, Not):
-        return f"not({to_text(node.arg, digits)})"
-    if isinstance(node, (Always, Eventually)):
-        op = "G" if isinstance(node, Always) else "F"
-        return f"{op}{_fmt_interval(node.interval)}({to_text(node.arg, digits)})"
-    if isinstance(node, (And, Or)):
-        p = _PREC[type(node)]
-        word = " and " if isinstance(node, And) else " or "
-        text = word.join(to_text(a, digits, _UNARY_PREC) for a in node.args)
-        return f"({text})" if prec > p else text
-    if isinstance(node, Implies):
-        p = _PREC[Implies]
-        text = f"{to_text(node.left, digits, _UNARY_PREC)} -> {to_text(node.right, digits, _UNARY_PREC)}"
-        return f"({text})" if prec > p else text
-    if isinstance(node, Until):
-        p = _PREC[Until]
-        op = f"U{_fmt_interval(node.interval)}"
-        text = f"{to_text(node.left, digits, _UNARY_PREC)} {op} {to_text(node.right, digits, _UNARY_PREC)}"
-        return f"({text})" if prec > p else text
-    raise TypeError(f"not a formula node: {node!r}")
+
+@_substitute.register(Param)
+def _substitute_param(n: Param, values: dict):
+    return Num(float(values[n.name])) if n.name in values else n
+
+
+def substitute(n, values: dict[str, float]):
+    """A copy of the tree with the named parameters replaced by numbers."""
+    return _substitute(n, values)
+
+
+def has_signals(n) -> bool:
+    """Whether an expression reads any signal (i.e. depends on time)."""
+    return any(type(c) is Signal for c in walk(n))
+
+
+def has_params(n) -> bool:
+    """Whether a tree contains a free parameter."""
+    return any(type(c) is Param for c in walk(n))

@@ -7,8 +7,10 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from cospec.stl import ast
+from cospec.stl.fast import CHUNK_ELEMENTS, value_at_zero
 from cospec.stl.parser import KEYWORDS, parse_tree
-from cospec.stl.semantics import CHUNK_ELEMENTS, Context, value_at_zero
+from cospec.stl.printer import to_text
+from cospec.stl.semantics import Context, evaluate, full_time
 
 
 class Formula:
@@ -23,8 +25,20 @@ class Formula:
     def __init__(self, tree, signals: Sequence[str]):
         self.tree = tree
         self.signals = tuple(signals)
-        names = (n.name for n in ast.walk(tree) if isinstance(n, ast.Param))
+        names = (n.name for n in ast.walk(tree) if type(n) is ast.Param)
         self.parameters = tuple(dict.fromkeys(names))
+
+    @property
+    def step_parameters(self) -> tuple[str, ...]:
+        """The parameters that stand as interval bounds (they take whole numbers of steps)."""
+        names = (
+            b.name
+            for n in ast.walk(self.tree)
+            if type(n) is ast.Interval
+            for b in (n.lo, n.hi)
+            if type(b) is ast.Param
+        )
+        return tuple(dict.fromkeys(names))
 
     def bind(self, values: Mapping[str, float] | None = None, /, **kw: float) -> Formula:
         """A copy with the given parameters replaced by numbers; unknown names are an error."""
@@ -36,10 +50,24 @@ class Formula:
                 f"unknown parameter(s) {', '.join(map(repr, unknown))}; "
                 f"the formula's free parameters are: {free}"
             )
+        steps = self.step_parameters
         for name, value in merged.items():
             if not np.isfinite(float(value)):
                 raise ValueError(f"parameter {name!r} must be a finite number, got {value!r}")
-        return Formula(ast.substitute(self.tree, merged), self.signals)
+            if name in steps and (float(value) < 0 or not float(value).is_integer()):
+                raise ValueError(
+                    f"parameter {name!r} is an interval bound: it must be a whole number of "
+                    f"steps >= 0, got {value!r}"
+                )
+        tree = ast.substitute(self.tree, merged)
+        for n in ast.walk(tree):
+            if type(n) is ast.Interval and type(n.lo) is ast.Num and type(n.hi) is ast.Num:
+                if n.lo.value > n.hi.value:
+                    raise ValueError(
+                        f"empty interval [{int(n.lo.value)}:{int(n.hi.value)}] after binding: "
+                        "the lower bound exceeds the upper"
+                    )
+        return Formula(tree, self.signals)
 
     @property
     def is_bound(self) -> bool:
@@ -47,10 +75,10 @@ class Formula:
 
     def to_text(self, digits: int | None = None) -> str:
         """The formula as text; ``digits`` rounds numbers for display."""
-        return ast.to_text(self.tree, digits)
+        return to_text(self.tree, digits)
 
     def __str__(self) -> str:
-        return ast.to_text(self.tree)
+        return to_text(self.tree)
 
     def __repr__(self) -> str:
         return f"Formula({str(self)!r}, signals={self.signals!r})"
@@ -67,8 +95,15 @@ class Formula:
         return (parse, (str(self), self.signals))
 
 
-def parse(text: str, signals: Sequence[str]) -> Formula:
-    """Parse a (p)STL formula over ``signals``; every other name is a parameter."""
+def parse(
+    text: str, signals: Sequence[str], constants: Mapping[str, float] | None = None
+) -> Formula:
+    """Parse a (p)STL formula over ``signals``; every other name is a parameter.
+
+    ``constants`` declares named numbers (rtamt's ``declare_const``): each is replaced by its
+    value, so it is neither a signal nor a parameter. An interval bound may be a constant whose
+    value is a whole number.
+    """
     if isinstance(signals, str):
         signals = [s.strip() for s in signals.split(",") if s.strip()]
     signals = list(signals)
@@ -81,7 +116,19 @@ def parse(text: str, signals: Sequence[str]) -> Formula:
         if name in seen:
             raise ValueError(f"signal {name!r} is declared twice")
         seen.add(name)
-    return Formula(parse_tree(text, signals), signals)
+    constants = dict(constants or {})
+    for name, value in constants.items():
+        if not isinstance(name, str) or not name.isidentifier() or name in KEYWORDS:
+            raise ValueError(f"constant name {name!r} is not an identifier (or is a keyword)")
+        if name in seen:
+            raise ValueError(f"{name!r} is declared both as a signal and as a constant")
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"constant {name!r} must be a number, got {value!r}") from None
+        if not np.isfinite(number):
+            raise ValueError(f"constant {name!r} must be a finite number, got {value!r}")
+    return Formula(parse_tree(text, signals, constants), signals)
 
 
 # ---------------------------------------------------------------------------- evaluation
@@ -168,41 +215,59 @@ def _as_params(formula: Formula, params):
     return P, single
 
 
-def _evaluate(formula: Formula, X: np.ndarray, valid, P) -> np.ndarray:
-    """Robustness at time 0 as an (M, N) array, in chunks that bound memory."""
-    N, T, _ = X.shape
+def _chunks(X: np.ndarray, valid, P, per_vector_steps: int):
+    """(traces, valid, params) blocks that bound the temporary arrays to CHUNK_ELEMENTS."""
+    N = X.shape[0]
     M = 1 if P is None else P.shape[0]
-    index = {name: i for i, name in enumerate(formula.parameters)}
-    n_chunk = max(1, min(N, CHUNK_ELEMENTS // max(1, M * T)))
-    m_chunk = M if n_chunk > 1 else max(1, min(M, CHUNK_ELEMENTS // T))
-    out = np.empty((M, N))
+    n_chunk = max(1, min(N, CHUNK_ELEMENTS // max(1, M * per_vector_steps)))
+    m_chunk = M if n_chunk > 1 else max(1, min(M, CHUNK_ELEMENTS // per_vector_steps))
     for n0 in range(0, N, n_chunk):
-        Xc = X[n0 : n0 + n_chunk]
         vc = None if valid is None else valid[n0 : n0 + n_chunk]
         for m0 in range(0, M, m_chunk):
             Pc = None if P is None else P[m0 : m0 + m_chunk]
-            ctx = Context.from_traces(Xc, Pc, index, vc)
-            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-                value = value_at_zero(formula.tree, ctx)
-            out[m0 : m0 + m_chunk, n0 : n0 + n_chunk] = value
+            yield slice(m0, m0 + m_chunk), slice(n0, n0 + n_chunk), X[n0 : n0 + n_chunk], vc, Pc
+
+
+def _evaluate(formula: Formula, X: np.ndarray, valid, P, at) -> np.ndarray:
+    """Robustness at time 0 as (M, N), or at every step as (M, N, T) with NaN past the ends."""
+    N, T, _ = X.shape
+    M = 1 if P is None else P.shape[0]
+    index = {name: i for i, name in enumerate(formula.parameters)}
+    out = np.empty((M, N) if at == 0 else (M, N, T))
+    for rows, cols, Xc, vc, Pc in _chunks(X, valid, P, T):
+        ctx = Context.from_traces(Xc, Pc, index, vc)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            if at == 0:
+                out[rows, cols] = value_at_zero(formula.tree, ctx)
+            else:
+                out[rows, cols] = full_time(evaluate(formula.tree, ctx), ctx)
+    if at != 0 and valid is not None:
+        out[:, ~valid] = np.nan
     return out
 
 
-def robustness(formula: Formula, traces, params=None, lengths=None) -> np.ndarray:
-    """Robustness at time 0 of each trace.
+def robustness(formula: Formula, traces, params=None, lengths=None, at=0) -> np.ndarray:
+    """Robustness of each trace at time 0 (``at=0``) or at every step (``at="all"``).
 
     ``traces``: ``(n, T, n_signals)``, or one ``(T, n_signals)`` trace. ``params``: None (the
     formula must be bound), a mapping of parameter values, one vector ``(k,)`` or ``m`` vectors
     ``(m, k)`` in ``formula.parameters`` order. Returns ``(n,)``, or ``(m, n)`` for ``m``
-    vectors; a single trace drops the trace axis. ``lengths``: per-trace number of valid steps.
+    vectors; a single trace drops the trace axis. ``at="all"`` adds a last axis of ``T`` steps,
+    the robustness signal (rtamt's offline output), NaN past a trace's length. ``lengths``:
+    per-trace number of valid steps.
     """
+    if not (isinstance(at, str) and at == "all") and not (
+        isinstance(at, (int, np.integer)) and not isinstance(at, bool) and at == 0
+    ):
+        raise ValueError(f"at must be 0 (time 0) or 'all' (every step), got {at!r}")
+    at = "all" if isinstance(at, str) else 0
     X, valid, single_trace = _as_traces(formula, traces, lengths)
     P, single_vector = _as_params(formula, params)
-    out = _evaluate(formula, X, valid, P)
+    out = _evaluate(formula, X, valid, P, at)
     if single_vector:
         out = out[0]
     if single_trace:
-        out = out[..., 0]
+        out = out[..., 0] if at == 0 else out[..., 0, :]
     return out
 
 
@@ -222,7 +287,7 @@ def pointwise(formula: Formula, states, params=None) -> np.ndarray:
     batch = S.shape[:-1]
     X, _, _ = _as_traces(formula, S.reshape(-1, 1, S.shape[-1]), None)
     P, single_vector = _as_params(formula, params)
-    out = _evaluate(formula, X, None, P)
+    out = _evaluate(formula, X, None, P, 0)
     if single_vector:
         return out[0].reshape(batch)
     return out.reshape((out.shape[0],) + batch)

@@ -2,16 +2,20 @@
 
 The syntax follows rtamt where the two overlap, so specifications can be pasted from it:
 
-    formula  := implies
-    implies  := or ( ('->' | 'implies') implies )?            right-associative
-    or       := and ( ('or' | '|' | '||') and )*
-    and      := until ( ('and' | '&' | '&&') until )*
-    until    := unary ( ('U' | 'until') interval? unary )?
+    spec     := (NAME '=')? formula                            rtamt's assignment form
+    formula  := implies (('iff' | '<->' | 'xor') implies)*
+    implies  := or (('->' | 'implies') implies)?               right-associative
+    or       := and (('or' | '|' | '||') and)*
+    and      := binary (('and' | '&' | '&&') binary)*
+    binary   := unary (('U' | 'until' | 'S' | 'since' | 'W' | 'unless') interval? unary)?
     unary    := ('not' | '!') unary
-              | ('G' | 'always' | 'F' | 'eventually') interval? unary
+              | ('G' | 'always' | 'F' | 'eventually' | 'H' | 'historically' | 'O' | 'once')
+                interval? unary
+              | ('X' | 'next' | 's_next' | 'Y' | 'prev' | 's_prev' | 'rise' | 'fall') unary
               | 'true' | 'false' | '(' formula ')' | expr cmp expr
-    interval := '[' INT (':' | ',') INT ']'                   steps, a <= b
-    cmp      := '<' | '<=' | '>' | '>='
+    interval := '[' bound (':' | ',') bound ']'                steps, a <= b
+    bound    := INT | NAME                                     a named constant or a parameter
+    cmp      := '<' | '<=' | '>' | '>=' | '==' | '!=='
     expr     := term (('+' | '-') term)*
     term     := factor (('*' | '/') factor)*
     factor   := '-' factor | power
@@ -19,13 +23,14 @@ The syntax follows rtamt where the two overlap, so specifications can be pasted 
     primary  := NUMBER | NAME | ('abs' | 'sqrt' | 'exp') '(' expr ')'
               | 'pow' '(' expr ',' expr ')' | '(' expr ')'
 
-Every name that is not a declared signal is a parameter.
+A name is a signal if declared as one, a constant (replaced by its number) if declared as one,
+and a parameter otherwise.
 """
 
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 from cospec.stl import ast
 
@@ -34,18 +39,65 @@ KEYWORDS = {
     "and": "AND",
     "or": "OR",
     "implies": "IMPLIES",
+    "iff": "IFF",
+    "xor": "XOR",
     "true": "TRUE",
     "false": "FALSE",
-    "G": "ALWAYS",
-    "always": "ALWAYS",
-    "F": "EVENTUALLY",
-    "eventually": "EVENTUALLY",
-    "U": "UNTIL",
-    "until": "UNTIL",
+    "G": "WINDOW",
+    "always": "WINDOW",
+    "F": "WINDOW",
+    "eventually": "WINDOW",
+    "H": "WINDOW",
+    "historically": "WINDOW",
+    "O": "WINDOW",
+    "once": "WINDOW",
+    "U": "BINARY",
+    "until": "BINARY",
+    "S": "BINARY",
+    "since": "BINARY",
+    "W": "BINARY",
+    "unless": "BINARY",
+    "X": "STEP",
+    "next": "STEP",
+    "s_next": "STEP",
+    "Y": "STEP",
+    "prev": "STEP",
+    "s_prev": "STEP",
+    "rise": "STEP",
+    "fall": "STEP",
     "abs": "FUNC",
     "sqrt": "FUNC",
     "exp": "FUNC",
     "pow": "POW",
+}
+
+_WINDOWS = {
+    "G": ast.Always,
+    "always": ast.Always,
+    "F": ast.Eventually,
+    "eventually": ast.Eventually,
+    "H": ast.Historically,
+    "historically": ast.Historically,
+    "O": ast.Once,
+    "once": ast.Once,
+}
+_BINARIES = {
+    "U": ast.Until,
+    "until": ast.Until,
+    "S": ast.Since,
+    "since": ast.Since,
+    "W": ast.Unless,
+    "unless": ast.Unless,
+}
+_STEPS = {
+    "X": lambda a: ast.Next(a),
+    "next": lambda a: ast.Next(a),
+    "s_next": lambda a: ast.Next(a, strong=True),
+    "Y": lambda a: ast.Prev(a),
+    "prev": lambda a: ast.Prev(a),
+    "s_prev": lambda a: ast.Prev(a, strong=True),
+    "rise": ast.Rise,
+    "fall": ast.Fall,
 }
 
 _TOKEN_RE = re.compile(
@@ -53,13 +105,14 @@ _TOKEN_RE = re.compile(
     (?P<ws>\s+)
   | (?P<NUMBER>(?:\d+\.\d*|\.\d+|\d+)(?:[eE][+-]?\d+)?)
   | (?P<NAME>[A-Za-z_][A-Za-z_0-9]*)
-  | (?P<OP>\*\*|->|<=|>=|==|!=|&&|\|\||[-+*/()\[\]:,<>!&|])
+  | (?P<OP>\*\*|<->|->|<=|>=|!==|==|!=|&&|\|\||[-+*/()\[\]:,<>!&|=])
     """,
     re.VERBOSE,
 )
 
 _OP_KINDS = {
     "->": "IMPLIES",
+    "<->": "IFF",
     "&&": "AND",
     "&": "AND",
     "||": "OR",
@@ -69,6 +122,8 @@ _OP_KINDS = {
     "<=": "CMP",
     ">": "CMP",
     ">=": "CMP",
+    "==": "CMP",
+    "!==": "CMP",
 }
 
 
@@ -106,9 +161,9 @@ def tokenize(text: str) -> list[_Token]:
         if kind == "NAME":
             kind = KEYWORDS.get(value, "NAME")
         elif kind == "OP":
-            if value in ("==", "!="):
+            if value == "!=":
                 raise STLSyntaxError(
-                    f"'{value}' predicates are not supported (use <, <=, >, >=)", text, pos
+                    "'!=' is not an operator: not-equal is written '!==' (as in rtamt)", text, pos
                 )
             kind = _OP_KINDS.get(value, value)
         if kind != "ws":
@@ -123,11 +178,12 @@ def _describe(tok: _Token) -> str:
 
 
 class _Parser:
-    def __init__(self, text: str, signals: Sequence[str]):
+    def __init__(self, text: str, signals: Sequence[str], constants: Mapping[str, float]):
         self.text = text
         self.tokens = tokenize(text)
         self.pos = 0
         self.signal_index = {name: i for i, name in enumerate(signals)}
+        self.constants = constants
         self._paren_memo: dict[int, object] = {}
 
     # -- helpers
@@ -155,9 +211,25 @@ class _Parser:
 
     # -- formulas
     def parse(self):
-        node = self.implies()
+        if self.tok.kind == "NAME" and self.tokens[self.pos + 1].kind == "=":
+            # rtamt's "out = formula": the output name is dropped (a formula has one value)
+            name = self.tok
+            if name.text in self.signal_index:
+                raise self.error(f"cannot assign to the input signal {name.text!r}", name)
+            self.pos += 2
+        node = self.iff()
+        if self.tok.kind == "=":
+            raise self.error("'=' only assigns a whole formula to an output name, as 'out = ...'")
         if self.tok.kind != "END":
             raise self.error(f"unexpected {_describe(self.tok)}")
+        return node
+
+    def iff(self):
+        node = self.implies()
+        while self.tok.kind in ("IFF", "XOR"):
+            cls = ast.Iff if self.tok.kind == "IFF" else ast.Xor
+            self.pos += 1
+            node = cls(node, self.implies())
         return node
 
     def implies(self):
@@ -173,29 +245,28 @@ class _Parser:
         return _flat(ast.Or, args)
 
     def and_(self):
-        args = [self.until()]
+        args = [self.binary()]
         while self.accept("AND"):
-            args.append(self.until())
+            args.append(self.binary())
         return _flat(ast.And, args)
 
-    def until(self):
+    def binary(self):
         left = self.unary()
-        if self.accept("UNTIL"):
+        tok = self.accept("BINARY")
+        if tok:
             interval = self.interval()
-            return ast.Until(left, self.unary(), interval)
+            return _BINARIES[tok.text](left, self.unary(), interval)
         return left
 
     def unary(self):
         tok = self.tok
         if self.accept("NOT"):
             return ast.Not(self.unary())
-        if tok.kind in ("ALWAYS", "EVENTUALLY"):
-            self.pos += 1
+        if self.accept("WINDOW"):
             interval = self.interval()
-            arg = self.unary()
-            return (
-                ast.Always(arg, interval) if tok.kind == "ALWAYS" else ast.Eventually(arg, interval)
-            )
+            return _WINDOWS[tok.text](self.unary(), interval)
+        if self.accept("STEP"):
+            return _STEPS[tok.text](self.unary())
         if self.accept("TRUE"):
             return ast.Const(True)
         if self.accept("FALSE"):
@@ -213,7 +284,7 @@ class _Parser:
         if memo is None:
             try:
                 self.pos += 1
-                node = self.implies()
+                node = self.iff()
                 self.expect(")", "')'")
                 memo = (node, self.pos)
             except STLSyntaxError as exc:
@@ -235,7 +306,9 @@ class _Parser:
         left = self.expr()
         tok = self.tok
         if tok.kind != "CMP":
-            raise self.error(f"expected a comparison (<, <=, >, >=), found {_describe(tok)}")
+            raise self.error(
+                f"expected a comparison (<, <=, >, >=, ==, !==), found {_describe(tok)}"
+            )
         self.pos += 1
         right = self.expr()
         return ast.Pred(tok.text, left, right)
@@ -243,24 +316,37 @@ class _Parser:
     def interval(self):
         if not self.accept("["):
             return None
-        lo = self.step_count()
+        lo = self.bound()
         if not (self.accept(":") or self.accept(",")):
             raise self.error(f"expected ':' or ',' in the interval, found {_describe(self.tok)}")
         hi_tok = self.tok
-        hi = self.step_count()
+        hi = self.bound()
         self.expect("]", "']'")
-        if hi < lo:
+        if type(lo) is ast.Num and type(hi) is ast.Num and hi.value < lo.value:
             raise self.error(
-                f"empty interval [{lo}:{hi}]: the lower bound exceeds the upper", hi_tok
+                f"empty interval [{int(lo.value)}:{int(hi.value)}]: "
+                "the lower bound exceeds the upper",
+                hi_tok,
             )
-        return (lo, hi)
+        return ast.Interval(lo, hi)
 
-    def step_count(self) -> int:
-        tok = self.expect("NUMBER", "a whole number of steps")
-        value = float(tok.text)
-        if not value.is_integer():
-            raise self.error("interval bounds are whole numbers of steps", tok)
-        return int(value)
+    def bound(self):
+        """An interval bound: a whole number of steps, a named constant or a parameter."""
+        tok = self.tok
+        if self.accept("NAME"):
+            if tok.text in self.signal_index:
+                raise self.error(f"an interval bound cannot be the signal {tok.text!r}", tok)
+            if tok.text not in self.constants:
+                return ast.Param(tok.text)
+            value = float(self.constants[tok.text])
+            what = f"constant {tok.text!r} = {value!r}"
+        else:
+            tok = self.expect("NUMBER", "a whole number of steps")
+            value = float(tok.text)
+            what = tok.text
+        if not value.is_integer() or value < 0:
+            raise self.error(f"interval bounds are whole numbers of steps, got {what}", tok)
+        return ast.Num(value)
 
     # -- arithmetic
     def expr(self):
@@ -301,6 +387,8 @@ class _Parser:
         if self.accept("NAME"):
             if tok.text in self.signal_index:
                 return ast.Signal(tok.text, self.signal_index[tok.text])
+            if tok.text in self.constants:
+                return ast.Num(float(self.constants[tok.text]))
             return ast.Param(tok.text)
         if self.accept("FUNC"):
             self.expect("(", f"'(' after {tok.text}")
@@ -318,7 +406,7 @@ class _Parser:
             node = self.expr()
             self.expect(")", "')'")
             return node
-        if tok.kind in ("ALWAYS", "EVENTUALLY", "UNTIL", "NOT", "AND", "OR", "TRUE", "FALSE"):
+        if tok.text in KEYWORDS:
             raise self.error(f"expected a number, signal or parameter, found keyword {tok.text!r}")
         raise self.error(f"expected a number, signal or parameter, found {_describe(tok)}")
 
@@ -328,12 +416,13 @@ def _flat(cls, args: list):
         return args[0]
     flat: list = []
     for a in args:
-        flat.extend(a.args if isinstance(a, cls) else (a,))
+        flat.extend(a.args if type(a) is cls else (a,))
     return cls(tuple(flat))
 
 
-def parse_tree(text: str, signals: Sequence[str]):
-    """Parse ``text`` into a formula tree; names not in ``signals`` become parameters."""
+def parse_tree(text: str, signals: Sequence[str], constants: Mapping[str, float] | None = None):
+    """Parse ``text`` into a formula tree; names neither in ``signals`` nor in ``constants``
+    become parameters."""
     if not isinstance(text, str):
         raise TypeError(f"a formula is text, got {type(text).__name__}")
-    return _Parser(text, signals).parse()
+    return _Parser(text, signals, dict(constants or {})).parse()
