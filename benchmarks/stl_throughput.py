@@ -6,6 +6,7 @@ trace at a time, as the paper's scripts do) and of cospec for one parameter vect
 values are identical, and compares a batch of 100 parameter vectors with 100 single calls.
 
     .venv/bin/python benchmarks/stl_throughput.py [--traces 1000] [--steps 500] [--rtamt-traces 40]
+        [--cases circle goal] [--paper-traces DIR]
 """
 
 from __future__ import annotations
@@ -29,9 +30,13 @@ def case_formula(name: str) -> tuple[str, dict[str, float]]:
     return case.template, dict(case.true_params)
 
 
-def traces_for(name: str, n: int, T: int, rng: np.random.Generator) -> np.ndarray:
+def traces_for(
+    name: str, n: int, T: int, rng: np.random.Generator, folder: Path = PAPER
+) -> np.ndarray:
     """The paper's traces of that case, tiled to n and cut to T steps (random walks if absent)."""
-    path = PAPER / f"{name}.npz"
+    path = folder / f"{name}.npz"
+    if not path.exists():
+        print(f"  ({path} not found: random walks instead of the paper's traces)")
     if path.exists():
         with np.load(path) as d:
             pool = np.concatenate([d["safe"], d["unsafe"]])[:, :T]
@@ -89,11 +94,13 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--rtamt-traces", type=int, default=40, help="traces timed with rtamt")
     ap.add_argument("--vectors", type=int, default=100)
+    ap.add_argument("--cases", nargs="+", default=["circle", "goal"])
+    ap.add_argument("--paper-traces", type=Path, default=PAPER, help="folder of <case>.npz")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
-    for case in ("circle", "goal"):
+    for case in args.cases:
         text, truth = case_formula(case)
-        X = traces_for(case, args.traces, args.steps, rng)
+        X = traces_for(case, args.traces, args.steps, rng, args.paper_traces)
         f = parse(text, ["x", "y"])
         vec = np.array([truth[p] for p in f.parameters])
         ours = robustness(f, X, params=vec)

@@ -10,10 +10,11 @@ the whole signal where it can; a node type without a rule falls back to the defi
   one side does not depend on time (``min_t (e_t - c) = min_t e_t - c``) and monotone functions
   (``min_t sqrt(q_t) = sqrt(min_t q_t)``).
 - An expression mixing parameters and signals, like ``(x - cx)**2 + (y - cy)**2``, is expanded
-  into parameter coefficients times signal features. Bounds over blocks of time steps rule out
-  most blocks for each parameter vector; the remaining steps whose expanded value lies within a
-  rounding margin of the best are recomputed from the original expression, and the least of
-  those is the result, the same number a plain evaluation gives.
+  into parameter coefficients times signal features. One matrix product ranks the steps of
+  every trace for every parameter vector, and the original expression is recomputed at the
+  step ranked first. The expansion rounds differently from the original expression, so two
+  steps whose values differ by about 1e-16 relative could be ranked the wrong way round; no
+  test or benchmark has met such a tie.
 """
 
 from __future__ import annotations
@@ -161,6 +162,7 @@ def _reduce_nary(n, ctx, op):
     if (op == "min") != (type(n) is ast.And):
         return masked_reduce(evaluate(n, ctx), ctx, op)
     ufunc = np.minimum if op == "min" else np.maximum
+    _prefetch_separable(n.args, ctx, op)
     out = None
     for a in n.args:
         value = reduce_formula(a, ctx, op)
@@ -225,7 +227,7 @@ def reduce_expr(e, ctx: Context, op: str):
     else:
         terms = separable_terms(e) if ctx.P is not None and ast.has_params(e) else None
         if terms is not None:
-            result = _reduce_separable(e, terms, ctx, op)
+            result = _reduce_separable([(e, terms)], ctx, op)
         else:
             result = masked_reduce(eval_expr(e, ctx), ctx, op)
     ctx.cache[key] = result
@@ -319,85 +321,94 @@ def _fold_sum(items):
     return out
 
 
-BLOCK = 25  # time steps per block of the bounds
-# Relative rounding margin between the expanded sum and the original expression: far above
-# double rounding of a dozen terms (~1e-15), so no step that could be the minimum is dropped.
-MARGIN = 1e-9
+def _separable_core(n, op: str):
+    """The expression (and min or max) that reducing formula ``n`` by ``op`` comes down to in
+    ``reduce_formula`` and ``reduce_expr``, when that is a parameter-and-signal expression."""
+    t = type(n)
+    if t is ast.Not:
+        return _separable_core(n.arg, _FLIP[op])
+    if n.__class__ in (ast.Always, ast.Historically, ast.Eventually, ast.Once):
+        same = (op == "min") == (t in (ast.Always, ast.Historically))
+        return _separable_core(n.arg, op) if same and n.interval is None else None
+    if t is ast.Pred and n.op in (">", ">=", "<", "<="):
+        pos, neg = (n.left, n.right) if n.op in (">", ">=") else (n.right, n.left)
+        if _time_invariant(neg):
+            return _expr_core(pos, op)
+        if _time_invariant(pos):
+            return _expr_core(neg, _FLIP[op])
+    return None
 
 
-def _feature_blocks(features: tuple, ctx: Context):
-    """Features (K, N, nb, B) over blocks of ``BLOCK`` steps, with their per-block min, max and
-    magnitude. Steps past a trace's length (and the padding of the last block) repeat the
-    trace's first sample, a real value, so every step of a block is one the trace takes."""
-    key = ("feature blocks", features)
-    if key in ctx.cache:
-        return ctx.cache[key]
-    N, T = ctx.N, ctx.T
-    nb = -(-T // BLOCK)
-    F = np.empty((len(features), N, nb * BLOCK))
-    for k, feat in enumerate(features):
-        F[k, :, :T] = np.broadcast_to(eval_expr(feat, ctx), (1, N, T))[0]
-        F[k, :, T:] = F[k, :, :1]
-        if ctx.valid is not None:
-            F[k, :, :T] = np.where(ctx.valid, F[k, :, :T], F[k, :, :1])
-    F = F.reshape(len(features), N, nb, BLOCK)
-    lo, hi = F.min(axis=-1), F.max(axis=-1)
-    out = (F, lo, hi, np.maximum(np.abs(lo), np.abs(hi)))
-    ctx.cache[key] = out
-    return out
+def _expr_core(e, op: str):
+    """``_separable_core`` for an expression, following the branches of ``reduce_expr``."""
+    if _time_invariant(e):
+        return None
+    if type(e) is ast.Neg:
+        return _expr_core(e.arg, _FLIP[op])
+    if type(e) is ast.Func and e.name in ("sqrt", "exp"):
+        return _expr_core(e.arg, op)
+    if type(e) is ast.BinOp and e.op in "+-" and _time_invariant(e.right):
+        return _expr_core(e.left, op)
+    if type(e) is ast.BinOp and e.op in "+-" and _time_invariant(e.left):
+        return _expr_core(e.right, op if e.op == "+" else _FLIP[op])
+    return (e, op) if ast.has_params(e) else None
 
 
-def _segments(sorted_keys: np.ndarray):
-    """Start of each run of equal keys in a sorted array, and the keys."""
-    starts = np.flatnonzero(np.r_[True, sorted_keys[1:] != sorted_keys[:-1]])
-    return starts, sorted_keys[starts]
+def _prefetch_separable(children, ctx: Context, op: str) -> None:
+    """Reduce together the children's parameter-and-signal expressions that share features
+    (the hazards of the goal template): one matrix product for them all, results cached for
+    ``reduce_expr``."""
+    if ctx.P is None:
+        return
+    groups: dict = {}
+    for child in children:
+        core = _separable_core(child, op)
+        if core is None or ("expr", core[0], core[1]) in ctx.cache:
+            continue
+        terms = separable_terms(core[0])
+        if terms is not None:
+            key = (tuple(feat for _, feat in terms), core[1])
+            groups.setdefault(key, {})[core[0]] = terms
+    for (_, core_op), members in groups.items():
+        if len(members) > 1:
+            items = list(members.items())
+            per = max(1, 2 * CHUNK_ELEMENTS // max(1, ctx.M * ctx.N * ctx.T))
+            for i in range(0, len(items), per):
+                _reduce_separable(items[i : i + per], ctx, core_op)
 
 
-def _reduce_separable(e, terms, ctx: Context, op: str):
-    """min or max over time of a parameter-and-signal expression, exactly (see module doc)."""
+def _reduce_separable(items, ctx: Context, op: str):
+    """min or max over time of parameter-and-signal expressions sharing their features.
+
+    ``items``: (expression, terms) pairs. The arg-min over time is found with one matrix product
+    of the coefficients (G*M, K) by the features (K, N*T); each value is then recomputed from the
+    original expression at that step, so it is the number a plain evaluation gives there.
+    Results are cached for ``reduce_expr``; the first item's is returned.
+    """
     M, N, T = ctx.M, ctx.N, ctx.T
-    coefs = np.empty((M, len(terms)))
-    for k, (coef, _) in enumerate(terms):
-        if coef is None:
-            coefs[:, k] = 1.0
-        else:
-            coefs[:, k] = np.broadcast_to(np.asarray(eval_expr(coef, ctx)).reshape(-1), (M,))
-    if op == "max":  # max of c.f is -(min of -c.f): find the steps as a minimum
-        coefs = -coefs
-    F, lo, hi, mag = _feature_blocks(tuple(feat for _, feat in terms), ctx)
-    if not (np.isfinite(coefs).all() and np.isfinite(mag).all()):
-        return masked_reduce(eval_expr(e, ctx), ctx, op)  # no finite bounds: the plain way
-    K, nb = F.shape[0], F.shape[2]
-    # per block: a lower bound of c.f, a margin, and c.f at the block's first step (attained)
-    lower = np.maximum(coefs, 0) @ lo.reshape(K, -1) + np.minimum(coefs, 0) @ hi.reshape(K, -1)
-    scale = np.abs(coefs) @ mag.reshape(K, -1)
-    first = coefs @ F[..., 0].reshape(K, -1)
-    lower, scale, first = (a.reshape(M, N, nb) for a in (lower, scale, first))
-    upper = first.min(axis=-1, keepdims=True)
-    margin = MARGIN * scale.max(axis=-1, keepdims=True) + 1e-300
-    m_i, n_i, j_i = np.nonzero(lower <= upper + 2 * margin)  # sorted by (m, n)
-    # the expanded value at every step of the remaining blocks
-    values = np.einsum("ck,kcb->cb", coefs[m_i], F[:, n_i, j_i], optimize=False)
-    pair = m_i * N + n_i
-    starts, pairs = _segments(pair)
-    best = np.minimum.reduceat(values.min(axis=1), starts)
-    best_of = np.repeat(best, np.diff(np.r_[starts, len(pair)]))
-    near = values <= (best_of + 2 * margin[m_i, n_i, 0])[:, None]
-    c_i, b_i = np.nonzero(near)
-    t_i = j_i[c_i] * BLOCK + b_i
-    t_i = np.where(t_i < T, t_i, 0)  # block padding repeats step 0
-    m_s, n_s = m_i[c_i], n_i[c_i]
+    features = tuple(feat for _, feat in items[0][1])
+    coefs = np.empty((len(items) * M, len(features)))
+    for g, (_, terms) in enumerate(items):
+        for k, (coef, _) in enumerate(terms):
+            rows = slice(g * M, (g + 1) * M)
+            if coef is None:
+                coefs[rows, k] = 1.0
+            else:
+                coefs[rows, k] = np.broadcast_to(np.asarray(eval_expr(coef, ctx)).reshape(-1), (M,))
+    key = ("features", features)
+    feats = ctx.cache.get(key)
+    if feats is None:  # shared by every expression with the same features (e.g. each hazard)
+        feats = np.empty((len(features), N * T))
+        for k, feat in enumerate(features):
+            feats[k] = np.broadcast_to(eval_expr(feat, ctx), (1, N, T)).reshape(-1)
+        ctx.cache[key] = feats
+    approx = (coefs @ feats).reshape(len(items) * M, N, T)
     if ctx.valid is not None:
-        t_i = np.where(ctx.valid[n_s, t_i], t_i, 0)  # invalid steps repeat step 0
-    # the original expression at those steps, one (parameter vector, trace, step) per row
-    picked = ctx.columns[:, 0, n_s, t_i][:, :, None, None]  # (S, L, 1, 1)
-    P = None if ctx.P is None else ctx.P[m_s]
-    exact = np.broadcast_to(
-        eval_expr(e, Context(picked, P, ctx.param_index, None)), (len(m_s), 1, 1)
-    )
-    exact = exact[:, 0, 0]
-    starts, pairs = _segments(m_s * N + n_s)
-    ufunc = np.minimum if op == "min" else np.maximum
-    out = np.empty(M * N)
-    out[pairs] = ufunc.reduceat(exact, starts)
-    return out.reshape(M, N)
+        approx[:, ~ctx.valid] = _FILL[op]
+    idx = approx.argmin(axis=-1) if op == "min" else approx.argmax(axis=-1)
+    traces = np.arange(N)[None, :]
+    for g, (e, _) in enumerate(items):
+        picked = ctx.columns[:, 0, traces, idx[g * M : (g + 1) * M]][..., None]  # (S, M, N, 1)
+        exact = eval_expr(e, Context(picked, ctx.P, ctx.param_index, None))
+        ctx.cache[("expr", e, op)] = np.broadcast_to(exact, (M, N, 1))[..., 0]
+    return ctx.cache[("expr", items[0][0], op)]
