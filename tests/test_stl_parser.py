@@ -20,6 +20,13 @@ ROUND_TRIP = [
     "abs(x - y) < sqrt(pow(x, 2) + y**2)",
     "-x**2 + (-2.0)**2 > exp(-1.5) * 3 / 4",
     "x - -1.5 > 2e-3",
+    "prev(x > 0) and s_prev(y > 0) and next(x > 1) and s_next(y < 1)",
+    "rise(x > 0) or fall(y == 1) or (v_x !== 2)",
+    "(x > 0) iff ((y > 0) xor (v_x > 0))",
+    "once[1:3](x > 0) -> historically(y > a)",
+    "(x > 0) since[0:k] (y > 1) and (x > 0) S (y > 1)",
+    "(x > 0) unless[1:2] (y > 1)",
+    "G[a:b](F[0:k](x > c))",
     "G(not("
     + " or ".join(f"(sqrt((x - cx{i})**2 + (y - cy{i})**2) < 0.4)" for i in (1, 2, 3))
     + "))",
@@ -76,6 +83,38 @@ def test_keyword_synonyms_parse_to_the_same_tree():
     assert parse("pow(x, 2) > 1", SIGNALS) != parse("x**2 > 1", SIGNALS)  # kept as written
 
 
+def test_rtamt_synonyms_parse_to_the_same_tree():
+    pairs = [
+        ("historically(x > 1)", "H(x > 1)"),
+        ("once[0:2](x > 1)", "O[0,2](x > 1)"),
+        ("(x > 1) since (y > 1)", "(x > 1) S (y > 1)"),
+        ("(x > 1) unless[0:1] (y > 1)", "(x > 1) W[0:1] (y > 1)"),
+        ("next(x > 1)", "X(x > 1)"),
+        ("prev(x > 1)", "Y(x > 1)"),
+        ("(x > 1) iff (y > 1)", "(x > 1) <-> (y > 1)"),
+        ("out = G(x > 1)", "G(x > 1)"),
+    ]
+    for a, b in pairs:
+        assert parse(a, SIGNALS) == parse(b, SIGNALS), a
+
+
+def test_new_precedence():
+    # iff/xor bind loosest (left-associative), then implies; since/unless like until
+    f = parse("x > 1 -> y > 1 iff v_x > 1 xor x > 2", SIGNALS)
+    assert str(f) == "(((x > 1.0) -> (y > 1.0)) iff (v_x > 1.0)) xor (x > 2.0)"
+    g = parse("x > 1 and y > 1 S v_x > 1", SIGNALS)
+    assert str(g) == "(x > 1.0) and ((y > 1.0) S (v_x > 1.0))"
+    h = parse("not prev x > 1", SIGNALS)
+    assert str(h) == "not(prev(x > 1.0))"
+
+
+def test_interval_bounds_may_be_parameters_in_text_order():
+    f = parse("G[lo:hi]((x > a) U[0:k] (y > b))", SIGNALS)
+    assert f.parameters == ("lo", "hi", "a", "k", "b")
+    assert f.step_parameters == ("lo", "hi", "k")
+    assert str(f.bind(lo=1, hi=4, k=2)) == "G[1:4]((x > a) U[0:2] (y > b))"
+
+
 def test_precedence():
     # and binds tighter than or, or tighter than implies; implies is right-associative
     f = parse("x > 1 or y > 1 and v_x > 1", SIGNALS)
@@ -94,6 +133,8 @@ def test_precedence():
         ("x != 1", 3, "not-equal is written '!=='"),
         ("F[3:1](x > 0)", 5, "empty interval"),
         ("F[0:1.5](x > 0)", 5, "whole numbers of steps"),
+        ("F[0:x](x > 0)", 5, "an interval bound cannot be the signal 'x'"),
+        ("x > 1 -> = y", 10, "expected a formula"),
         ("x > 1 $ y", 7, "unexpected character '$'"),
         ("G(x)", 5, "expected a comparison"),
         ("x > 1 y > 2", 7, "unexpected 'y'"),

@@ -1,5 +1,6 @@
 """Robustness of cospec.stl against rtamt and against its own definitions."""
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -38,27 +39,33 @@ def _interval(rng):
     return f"[{a}:{a + int(rng.integers(0, 5))}]"
 
 
-def _random_formula(rng, depth):
-    kind = rng.integers(0, 9) if depth > 0 else 0
-    if kind == 0:
-        op = rng.choice(["<", "<=", ">", ">="])
+_UNARY = ["not", "always", "eventually", "historically", "once"]
+_STEP = ["prev", "s_prev", "next", "s_next", "rise", "fall"]
+_BINARY = ["and", "or", "implies", "iff", "xor", "until", "since", "unless"]
+
+
+def _random_formula(rng, depth, ops=None):
+    """A random formula in rtamt's syntax, fully parenthesised. ``ops`` limits the operators."""
+    kinds = ops or (_UNARY + _STEP + _BINARY)
+    if depth == 0 or rng.random() < 0.15:
+        op = rng.choice(["<", "<=", ">", ">=", "==", "!=="] if ops is None else ["<", ">="])
         return f"({_random_expr(rng, 1)} {op} {_random_expr(rng, 1)})"
-    sub = lambda: _random_formula(rng, depth - 1)  # noqa: E731
-    if kind == 1:
-        return f"(not {sub()})"
-    if kind == 2:
-        return f"({sub()} and {sub()})"
-    if kind == 3:
-        return f"({sub()} or {sub()})"
-    if kind == 4:
-        return f"({sub()} implies {sub()})"
-    if kind in (5, 6):
-        op = "always" if kind == 5 else "eventually"
-        return f"({op}{_interval(rng)} {sub()})"
-    return f"({sub()} until{_interval(rng)} {sub()})"
+    kind = str(rng.choice(kinds))
+    sub = lambda: _random_formula(rng, depth - 1, ops)  # noqa: E731
+    if kind == "not" or kind in _STEP:
+        return f"({kind}({sub()}))"
+    if kind in _UNARY:
+        return f"({kind}{_interval(rng)} {sub()})"
+    if kind in ("until", "since"):
+        return f"({sub()} {kind}{_interval(rng)} {sub()})"
+    if kind == "unless":  # rtamt 0.4.10 fails on unbounded unless
+        a = int(rng.integers(0, 3))
+        return f"({sub()} unless[{a}:{a + int(rng.integers(0, 4))}] {sub()})"
+    return f"({sub()} {kind} {sub()})"
 
 
-def _rtamt_value(text, trace):
+def _rtamt_signal(text, trace):
+    """rtamt's discrete-time offline robustness at every step."""
     rtamt = pytest.importorskip("rtamt")
     spec = rtamt.StlDiscreteTimeSpecification()
     for name in SIGNALS:
@@ -68,23 +75,54 @@ def _rtamt_value(text, trace):
     data = {"time": list(range(trace.shape[0]))}
     for i, name in enumerate(SIGNALS):
         data[name] = [float(v) for v in trace[:, i]]
-    return spec.evaluate(data)[0][1]
+    return np.array([v for _, v in spec.evaluate(data)])
+
+
+def _rtamt_value(text, trace):
+    return _rtamt_signal(text, trace)[0]
 
 
 def test_matches_rtamt_on_random_formulas():
-    """Time-0 robustness equals rtamt's discrete-time offline value on 300 random formulas."""
+    """Time-0 robustness equals rtamt's discrete-time offline value on 300 random formulas
+    over the operators of the original language."""
     pytest.importorskip("rtamt")
     rng = np.random.default_rng(7)
-    checked = 0
+    ops = ["not", "and", "or", "implies", "always", "eventually", "until"]
     for _ in range(300):
-        text = _random_formula(rng, int(rng.integers(1, 4)))
+        text = _random_formula(rng, int(rng.integers(1, 4)), ops)
         T = int(rng.integers(2, 12))  # rtamt fails on one-sample traces
         trace = rng.normal(size=(T, len(SIGNALS)))
         ours = float(robustness(parse(text, SIGNALS), trace))
         theirs = _rtamt_value(text, trace)
         assert ours == pytest.approx(theirs, rel=1e-12, abs=1e-12), text
-        checked += 1
-    assert checked == 300
+
+
+def test_matches_rtamt_at_every_step_on_random_formulas_with_every_operator():
+    """The robustness signal equals rtamt's offline output at every step, on 400 random
+    formulas mixing every operator (past and future, bounded and unbounded), and the time-0
+    shortcut equals the signal's first value."""
+    pytest.importorskip("rtamt")
+    rng = np.random.default_rng(11)
+    seen, with_nan = set(), 0
+    for _ in range(400):
+        text = _random_formula(rng, int(rng.integers(1, 4)))
+        T = int(rng.integers(2, 12))
+        trace = rng.normal(size=(T, len(SIGNALS)))
+        theirs = _rtamt_signal(text, trace)
+        if np.isnan(theirs).any():
+            # iff/xor of two equal infinities is NaN, and Python's min/max then depend on the
+            # argument order where numpy's propagate NaN: not comparable
+            with_nan += 1
+            continue
+        f = parse(text, SIGNALS)
+        ours = robustness(f, trace, at="all")
+        assert ours.shape == (T,)
+        np.testing.assert_allclose(ours, theirs, rtol=1e-12, atol=1e-12, err_msg=text)
+        assert float(robustness(f, trace)) == pytest.approx(ours[0], rel=1e-12, abs=1e-12), text
+        seen.update(w for w in re.findall(r"[a-z_]+", text) if w not in SIGNALS)
+    assert with_nan < 40
+    for op in _UNARY + _STEP + _BINARY:
+        assert op in seen, op
 
 
 def test_paper_circle_formula_matches_rtamt_exactly_on_paper_traces():
@@ -237,3 +275,41 @@ def test_large_batches_are_chunked_consistently(monkeypatch):
     whole = robustness(f, traces, params=P)
     monkeypatch.setattr(formula_module, "CHUNK_ELEMENTS", 64)
     np.testing.assert_array_equal(robustness(f, traces, params=P), whole)
+
+
+def test_lengths_equal_truncated_traces_for_every_operator():
+    """Padding past a trace's length never changes a value, at any step, for any operator."""
+    rng = np.random.default_rng(5)
+    for _ in range(60):
+        f = parse(_random_formula(rng, int(rng.integers(1, 4))), SIGNALS)
+        traces = rng.normal(size=(4, 9, 3))
+        lengths = np.array([9, 1, 4, 6])
+        padded = traces.copy()
+        for i, L in enumerate(lengths):
+            padded[i, L:] = 1e6
+        with np.errstate(invalid="ignore"):
+            every = robustness(f, padded, lengths=lengths, at="all")
+            first = robustness(f, padded, lengths=lengths)
+            for i, L in enumerate(lengths):
+                alone = robustness(f, traces[i, :L], at="all")
+                np.testing.assert_array_equal(every[i, :L], alone, err_msg=str(f))
+                np.testing.assert_array_equal(first[i], alone[0], err_msg=str(f))
+
+
+def test_time_zero_shortcuts_equal_the_definition_with_parameters():
+    """The exact shortcuts (fast.py) give the definition's value at time 0 for templates."""
+    rng = np.random.default_rng(8)
+    templates = [
+        "G(not((x < a) or (x > b))) and F[0:3](y > a)",
+        "G(sqrt((x - a)**2 + (y - b)**2) > 0.3) or (z > a) U[1:3] (y < b)",
+        "G(not(abs(x - a) < 0.2 or pow(y - b, 2) < 0.1)) and H(z > a - 3)",
+        "F(once[0:2](x > a)) and G((y > b) -> X(z > a)) and rise(x > b)",
+    ]
+    traces = rng.normal(size=(12, 20, 3))
+    lengths = rng.integers(1, 21, size=12)
+    for text in templates:
+        f = parse(text, SIGNALS)
+        P = rng.uniform(-1, 1, size=(6, len(f.parameters)))
+        fast = robustness(f, traces, params=P, lengths=lengths)
+        every = robustness(f, traces, params=P, lengths=lengths, at="all")
+        np.testing.assert_array_equal(fast, every[..., 0], err_msg=text)

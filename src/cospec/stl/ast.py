@@ -1,9 +1,9 @@
 """The formula tree: immutable nodes for arithmetic expressions and STL formulas.
 
 Nodes are frozen dataclasses, so two trees compare equal exactly when they have the same shape
-and the same numbers. Each node type is registered with the names of its child fields; the
-generic traversal (``children``, ``walk``, ``rebuild``) reads that table, and every other
-operation on trees (printing in :mod:`cospec.stl.printer`, the robustness definition in
+and the same numbers. Each node type is registered with the names of its child fields, in the
+order they are written; the generic traversal (``children``, ``walk``, ``rebuild``) reads that
+table, and every other operation on trees (printing in :mod:`cospec.stl.printer`, the robustness definition in
 :mod:`cospec.stl.semantics`, the exact speed-ups in :mod:`cospec.stl.fast`) is a
 :class:`Dispatch` table from node type to a function.
 """
@@ -187,7 +187,7 @@ class Xor:
     right: Node
 
 
-@node("arg", "interval")
+@node("interval", "arg")
 class Always:
     """``G``: minimum over ``[t+a, t+b]`` (unbounded: to the end)."""
 
@@ -195,7 +195,7 @@ class Always:
     interval: Interval | None = None
 
 
-@node("arg", "interval")
+@node("interval", "arg")
 class Eventually:
     """``F``: maximum over ``[t+a, t+b]``."""
 
@@ -203,7 +203,7 @@ class Eventually:
     interval: Interval | None = None
 
 
-@node("arg", "interval")
+@node("interval", "arg")
 class Historically:
     """``H``: minimum over ``[t-b, t-a]`` (unbounded: from the start)."""
 
@@ -211,7 +211,7 @@ class Historically:
     interval: Interval | None = None
 
 
-@node("arg", "interval")
+@node("interval", "arg")
 class Once:
     """``O``: maximum over ``[t-b, t-a]``."""
 
@@ -219,7 +219,7 @@ class Once:
     interval: Interval | None = None
 
 
-@node("left", "right", "interval")
+@node("left", "interval", "right")
 class Until:
     """Strict until, as rtamt: ``left`` must hold on ``[t, t')``, ``right`` at ``t'``."""
 
@@ -228,7 +228,7 @@ class Until:
     interval: Interval | None = None
 
 
-@node("left", "right", "interval")
+@node("left", "interval", "right")
 class Since:
     """Past mirror of until: ``right`` at ``t' <= t``, ``left`` on ``(t', t]``."""
 
@@ -237,7 +237,7 @@ class Since:
     interval: Interval | None = None
 
 
-@node("left", "right", "interval")
+@node("left", "interval", "right")
 class Unless:
     """Weak until, as rtamt: ``G[0:b](left) or (left U[a:b] right)``."""
 
