@@ -6,12 +6,16 @@
 >>> str(f.bind(a=-1.2, b=1.0))
 'G(not((x < -1.2) or (x > 1.0)))'
 
-Semantics: predicate ``e > c`` has robustness ``e - c`` and ``e < c`` has ``c - e`` (the same
-for ``>=``/``<=``); ``not`` negates; ``and``/``or`` are min/max; ``G``/``F`` are min/max over the
-window ``[t+a, t+b]`` (unbounded: to the end), truncated at the end of the trace, with an empty
-window giving ``+inf``/``-inf``; ``true``/``false`` are ``+inf``/``-inf``. ``U`` is the strict
-until of rtamt: the left side must hold on ``[t, t')``, not on ``[t, t']`` as the paper's table
-writes it. Results at time 0 equal rtamt's discrete-time offline robustness.
+The language is rtamt's discrete-time STL: Boolean connectives (including ``iff`` and
+``xor``), future (``G F U W next s_next``) and past (``H O S prev s_prev``) temporal operators,
+bounded or not, ``rise``/``fall``, predicates ``< <= > >= == !==``, named constants, and
+parameters anywhere a constant may stand (interval bounds included). ``robustness`` returns the
+value at time 0, or with ``at="all"`` the whole signal, equal to rtamt 0.4.10's discrete-time
+offline output at every step. docs/stl.md has the semantics of each operator.
+
+Modules: ``parser`` (text to tree), ``ast`` (the tree and its dispatch tables), ``printer``
+(tree to text), ``semantics`` (the definition, at every step), ``fast`` (exact shortcuts for
+time 0), ``formula`` (the public entry points).
 """
 
 from cospec.stl.formula import Formula, cost, parse, pointwise, robustness, satisfied
