@@ -372,7 +372,7 @@ def _prefetch_separable(children, ctx: Context, op: str) -> None:
     for (_, core_op), members in groups.items():
         if len(members) > 1:
             items = list(members.items())
-            per = max(1, 2 * CHUNK_ELEMENTS // max(1, ctx.M * ctx.N * ctx.T))
+            per = max(1, CHUNK_ELEMENTS // max(1, ctx.M * ctx.N * ctx.T))
             for i in range(0, len(items), per):
                 _reduce_separable(items[i : i + per], ctx, core_op)
 

@@ -215,12 +215,17 @@ def _as_params(formula: Formula, params):
     return P, single
 
 
-def _chunks(X: np.ndarray, valid, P, per_vector_steps: int):
-    """(traces, valid, params) blocks that bound the temporary arrays to CHUNK_ELEMENTS."""
+# Elements per temporary array of the whole robustness signal: small enough that the doubling
+# passes of the windows and of until/since stay in cache.
+SIGNAL_CHUNK_ELEMENTS = 1 << 17
+
+
+def _chunks(X: np.ndarray, valid, P, per_vector_steps: int, limit: int):
+    """(traces, valid, params) blocks that bound the temporary arrays to ``limit`` elements."""
     N = X.shape[0]
     M = 1 if P is None else P.shape[0]
-    n_chunk = max(1, min(N, CHUNK_ELEMENTS // max(1, M * per_vector_steps)))
-    m_chunk = M if n_chunk > 1 else max(1, min(M, CHUNK_ELEMENTS // per_vector_steps))
+    n_chunk = max(1, min(N, limit // max(1, M * per_vector_steps)))
+    m_chunk = M if n_chunk > 1 else max(1, min(M, limit // per_vector_steps))
     for n0 in range(0, N, n_chunk):
         vc = None if valid is None else valid[n0 : n0 + n_chunk]
         for m0 in range(0, M, m_chunk):
@@ -234,7 +239,8 @@ def _evaluate(formula: Formula, X: np.ndarray, valid, P, at) -> np.ndarray:
     M = 1 if P is None else P.shape[0]
     index = {name: i for i, name in enumerate(formula.parameters)}
     out = np.empty((M, N) if at == 0 else (M, N, T))
-    for rows, cols, Xc, vc, Pc in _chunks(X, valid, P, T):
+    limit = CHUNK_ELEMENTS if at == 0 else SIGNAL_CHUNK_ELEMENTS
+    for rows, cols, Xc, vc, Pc in _chunks(X, valid, P, T, limit):
         ctx = Context.from_traces(Xc, Pc, index, vc)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             if at == 0:
