@@ -8,7 +8,7 @@ values are identical, and compares a batch of 100 parameter vectors with 100 sin
 (``robustness(..., at="all")`` against rtamt's whole output).
 
     .venv/bin/python benchmarks/stl_throughput.py [--traces 1000] [--steps 500] [--rtamt-traces 40]
-        [--cases circle goal] [--paper-traces DIR]
+        [--cases circle goal past] [--paper-traces DIR] [--cpu-time]
 """
 
 from __future__ import annotations
@@ -70,13 +70,13 @@ def rtamt_values(
     spec.declare_var("y", "float")
     spec.spec = bound
     spec.parse()
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     out = []
     for tr in traces:
         data = {"time": list(range(tr.shape[0])), "x": tr[:, 0].tolist(), "y": tr[:, 1].tolist()}
         result = spec.evaluate(data)
         out.append([v for _, v in result] if every_step else result[0][1])
-    return np.array(out), time.perf_counter() - t0
+    return np.array(out), CLOCK() - t0
 
 
 def _pow_for_rtamt(text: str) -> str:
@@ -94,12 +94,15 @@ def _pow_for_rtamt(text: str) -> str:
     return text
 
 
+CLOCK = time.perf_counter  # --cpu-time: time.process_time, steadier on a shared machine
+
+
 def best_time(fn, repeat: int = 5) -> float:
     times = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(CLOCK() - t0)
     return min(times)
 
 
@@ -109,20 +112,20 @@ def bench_case(case: str, args: argparse.Namespace, rng: np.random.Generator) ->
     X = traces_for(case, args.traces, args.steps, rng, args.paper_traces)
     f = parse(text, ["x", "y"])
     vec = np.array([truth[p] for p in f.parameters])
-    at = "all" if case == "past" else 0
-    ours = robustness(f, X, params=vec, at=at)
-    ref, t_rtamt = rtamt_values(text, truth, X[: args.rtamt_traces], every_step=at == "all")
+    every = {"at": "all"} if case == "past" else {}  # the circle and goal calls run on older cospec
+    ours = robustness(f, X, params=vec, **every)
+    ref, t_rtamt = rtamt_values(text, truth, X[: args.rtamt_traces], every_step=bool(every))
     identical = np.array_equal(ours[: args.rtamt_traces], ref)
     max_diff = float(np.max(np.abs(ours[: args.rtamt_traces] - ref)))
     rtamt_tps = args.rtamt_traces / t_rtamt
-    t_single = best_time(lambda: robustness(f, X, params=vec, at=at))
+    t_single = best_time(lambda: robustness(f, X, params=vec, **every))
     ours_tps = args.traces / t_single
     P = vec + rng.uniform(-0.3, 0.3, size=(args.vectors, len(vec)))
-    t_batch = best_time(lambda: robustness(f, X, params=P, at=at), repeat=3)
-    t_loop = best_time(lambda: [robustness(f, X, params=p, at=at) for p in P], repeat=1)
+    t_batch = best_time(lambda: robustness(f, X, params=P, **every), repeat=3)
+    t_loop = best_time(lambda: [robustness(f, X, params=p, **every) for p in P], repeat=1)
     print(
         f"== {case}: {len(f.parameters)} parameters, {args.traces} traces x {args.steps} steps"
-        + (", every step" if at == "all" else "")
+        + (", every step" if every else "")
     )
     print(f"  rtamt         {rtamt_tps:12.0f} traces/s  ({args.rtamt_traces} traces timed)")
     print(f"  cospec        {ours_tps:12.0f} traces/s  (one parameter vector)")
@@ -142,7 +145,15 @@ def main() -> None:
     ap.add_argument("--vectors", type=int, default=100)
     ap.add_argument("--cases", nargs="+", default=["circle", "goal", "past"])
     ap.add_argument("--paper-traces", type=Path, default=PAPER, help="folder of <case>.npz")
+    ap.add_argument(
+        "--cpu-time",
+        action="store_true",
+        help="time by process CPU time (both sides), not wall clock: steadier under contention",
+    )
     args = ap.parse_args()
+    if args.cpu_time:
+        global CLOCK
+        CLOCK = time.process_time
     rng = np.random.default_rng(0)
     for case in args.cases:
         bench_case(case, args, rng)

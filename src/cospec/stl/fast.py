@@ -327,7 +327,7 @@ def _separable_core(n, op: str):
     t = type(n)
     if t is ast.Not:
         return _separable_core(n.arg, _FLIP[op])
-    if n.__class__ in (ast.Always, ast.Historically, ast.Eventually, ast.Once):
+    if t in (ast.Always, ast.Historically, ast.Eventually, ast.Once):
         same = (op == "min") == (t in (ast.Always, ast.Historically))
         return _separable_core(n.arg, op) if same and n.interval is None else None
     if t is ast.Pred and n.op in (">", ">=", "<", "<="):
