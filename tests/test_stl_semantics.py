@@ -273,8 +273,13 @@ def test_large_batches_are_chunked_consistently(monkeypatch):
     f = parse("G(not(sqrt((x - cx)**2 + (y - cy)**2) < 0.5))", ["x", "y"])
     P = rng.uniform(-1, 1, size=(9, 2))
     whole = robustness(f, traces, params=P)
+    g = parse("H[0:k](x > cx) and ((y > cy) S[1:3] (x < 0)) and F(y > cy)", ["x", "y"])
+    Q = np.column_stack([rng.integers(0, 4, size=9), P])
+    signal = robustness(g, traces, params=Q, at="all")
     monkeypatch.setattr(formula_module, "CHUNK_ELEMENTS", 64)
+    monkeypatch.setattr(formula_module, "SIGNAL_CHUNK_ELEMENTS", 64)
     np.testing.assert_array_equal(robustness(f, traces, params=P), whole)
+    np.testing.assert_array_equal(robustness(g, traces, params=Q, at="all"), signal)
 
 
 def test_lengths_equal_truncated_traces_for_every_operator():
