@@ -150,10 +150,99 @@ def _fall(n, ctx):
 
 
 # ---------------------------------------------------------------------------- min/max over time
+#
+# A "step" says how the min (or max) over time of a node passes to one child: the child, the
+# reduction it takes (the same or flipped), whether it is an expression, and how the child's
+# reduction gives the node's. ``reduce_formula`` and ``reduce_expr`` follow the steps; where a
+# node has none, its whole signal is reduced. The same steps tell ``_prefetch_separable`` which
+# expressions a conjunction's children come down to.
 
-reduce_formula = ast.Dispatch(
-    "reduce over time", lambda n, ctx, op: masked_reduce(evaluate(n, ctx), ctx, op)
-)
+formula_step = ast.Dispatch("reduction step of a formula", lambda n, op: None)
+expr_step = ast.Dispatch("reduction step of an expression", lambda e, op: None)
+
+
+def _negate(value, ctx):
+    return -value
+
+
+@formula_step.register(ast.Not)
+def _not_step(n, op):
+    return n.arg, _FLIP[op], False, _negate
+
+
+def _accumulating_step(kind: str):
+    # min over t of an unbounded suffix (G) or prefix (H) minimum is the minimum of everything
+    def step(n, op):
+        if op == kind and n.interval is None:
+            return n.arg, op, False, lambda value, ctx: value
+        return None
+
+    return step
+
+
+formula_step.register(ast.Always, ast.Historically)(_accumulating_step("min"))
+formula_step.register(ast.Eventually, ast.Once)(_accumulating_step("max"))
+
+
+@formula_step.register(ast.Pred)
+def _pred_step(n, op):
+    if n.op not in (">", ">=", "<", "<="):
+        return None
+    pos, neg = (n.left, n.right) if n.op in (">", ">=") else (n.right, n.left)  # pos - neg
+    if _time_invariant(neg):
+        return pos, op, True, lambda value, ctx: value - _as_reduced(eval_expr(neg, ctx))
+    if _time_invariant(pos):
+        return neg, _FLIP[op], True, lambda value, ctx: _as_reduced(eval_expr(pos, ctx)) - value
+    return None
+
+
+@expr_step.register(ast.Neg)
+def _neg_step(e, op):
+    return e.arg, _FLIP[op], True, _negate
+
+
+_MONOTONE = {"sqrt": np.sqrt, "exp": np.exp}
+
+
+@expr_step.register(ast.Func)
+def _func_step(e, op):
+    f = _MONOTONE.get(e.name)
+    return None if f is None else (e.arg, op, True, lambda value, ctx: f(value))
+
+
+@expr_step.register(ast.BinOp)
+def _binop_step(e, op):
+    if e.op not in "+-":
+        return None
+    if _time_invariant(e.right):
+        if e.op == "+":
+            return e.left, op, True, lambda value, ctx: value + _as_reduced(eval_expr(e.right, ctx))
+        return e.left, op, True, lambda value, ctx: value - _as_reduced(eval_expr(e.right, ctx))
+    if _time_invariant(e.left):
+        if e.op == "+":
+            return e.right, op, True, lambda value, ctx: _as_reduced(eval_expr(e.left, ctx)) + value
+        return (
+            e.right,
+            _FLIP[op],
+            True,
+            lambda value, ctx: _as_reduced(eval_expr(e.left, ctx)) - value,
+        )
+    return None
+
+
+def _follow(step, ctx: Context):
+    child, child_op, is_expr, outer = step
+    return outer((reduce_expr if is_expr else reduce_formula)(child, ctx, child_op), ctx)
+
+
+def _reduce_by_step(n, ctx, op):
+    step = formula_step(n, op)
+    if step is None:
+        return masked_reduce(evaluate(n, ctx), ctx, op)
+    return _follow(step, ctx)
+
+
+reduce_formula = ast.Dispatch("reduce over time", _reduce_by_step)
 """``reduce_formula(node, ctx, op)``: min or max over the whole (valid) time axis."""
 
 
@@ -170,37 +259,6 @@ def _reduce_nary(n, ctx, op):
     return out
 
 
-@reduce_formula.register(ast.Not)
-def _reduce_not(n, ctx, op):
-    return -reduce_formula(n.arg, ctx, _FLIP[op])
-
-
-def _reduce_accumulating(kind: str):
-    # min over t of an unbounded suffix (G) or prefix (H) minimum is the minimum of everything
-    def rule(n, ctx, op):
-        if op == kind and n.interval is None:
-            return reduce_formula(n.arg, ctx, op)
-        return masked_reduce(evaluate(n, ctx), ctx, op)
-
-    return rule
-
-
-reduce_formula.register(ast.Always, ast.Historically)(_reduce_accumulating("min"))
-reduce_formula.register(ast.Eventually, ast.Once)(_reduce_accumulating("max"))
-
-
-@reduce_formula.register(ast.Pred)
-def _reduce_pred(n, ctx, op):
-    if n.op in (">", ">=", "<", "<="):
-        greater = n.op in (">", ">=")
-        pos, neg = (n.left, n.right) if greater else (n.right, n.left)  # robustness = pos - neg
-        if _time_invariant(neg):
-            return reduce_expr(pos, ctx, op) - _as_reduced(eval_expr(neg, ctx))
-        if _time_invariant(pos):
-            return _as_reduced(eval_expr(pos, ctx)) - reduce_expr(neg, ctx, _FLIP[op])
-    return masked_reduce(evaluate(n, ctx), ctx, op)
-
-
 # ---------------------------------------------------------------------------- expressions
 
 
@@ -209,21 +267,11 @@ def reduce_expr(e, ctx: Context, op: str):
     key = ("expr", e, op)
     if key in ctx.cache:
         return ctx.cache[key]
+    step = None if _time_invariant(e) else expr_step(e, op)
     if _time_invariant(e):
         result = _as_reduced(eval_expr(e, ctx))
-    elif type(e) is ast.Neg:
-        result = -reduce_expr(e.arg, ctx, _FLIP[op])
-    elif type(e) is ast.Func and e.name in ("sqrt", "exp"):
-        inner = reduce_expr(e.arg, ctx, op)
-        result = np.sqrt(inner) if e.name == "sqrt" else np.exp(inner)
-    elif type(e) is ast.BinOp and e.op in "+-" and _time_invariant(e.right):
-        c = _as_reduced(eval_expr(e.right, ctx))
-        inner = reduce_expr(e.left, ctx, op)
-        result = inner + c if e.op == "+" else inner - c
-    elif type(e) is ast.BinOp and e.op == "+" and _time_invariant(e.left):
-        result = _as_reduced(eval_expr(e.left, ctx)) + reduce_expr(e.right, ctx, op)
-    elif type(e) is ast.BinOp and e.op == "-" and _time_invariant(e.left):
-        result = _as_reduced(eval_expr(e.left, ctx)) - reduce_expr(e.right, ctx, _FLIP[op])
+    elif step is not None:
+        result = _follow(step, ctx)
     else:
         terms = separable_terms(e) if ctx.P is not None and ast.has_params(e) else None
         if terms is not None:
@@ -248,6 +296,9 @@ def _times(a, b):
     return ast.BinOp("*", a, b)
 
 
+_expand_mixed = ast.Dispatch("expand into coefficients and features", lambda e: None)
+
+
 def _expand(e):
     """``e`` as a list of (coefficient, feature) terms: coefficients depend on parameters only,
     features on signals only (None for 1). None when ``e`` does not split that way."""
@@ -255,38 +306,52 @@ def _expand(e):
         return [(e, None)]
     if not ast.has_params(e):
         return [(None, e)]
-    if type(e) is ast.Neg:
-        inner = _expand(e.arg)
-        return None if inner is None else [(_times(ast.Num(-1.0), c), f) for c, f in inner]
-    if type(e) is ast.BinOp:
-        if e.op == "/" and _time_invariant(e.right):
-            inner = _expand(e.left)
-            if inner is None:
-                return None
-            return [(ast.BinOp("/", c if c is not None else ast.Num(1.0), e.right), f)
-                    for c, f in inner]  # fmt: skip
-        left, right = _expand(e.left), _expand(e.right)
-        if left is None or right is None:
+    return _expand_mixed(e)
+
+
+def _negated(terms):
+    return [(_times(ast.Num(-1.0), c), f) for c, f in terms]
+
+
+@_expand_mixed.register(ast.Neg)
+def _expand_neg(e):
+    inner = _expand(e.arg)
+    return None if inner is None else _negated(inner)
+
+
+@_expand_mixed.register(ast.BinOp)
+def _expand_binop(e):
+    if e.op == "/":
+        if not _time_invariant(e.right):
             return None
-        if e.op == "+":
-            return left + right
-        if e.op == "-":
-            return left + [(_times(ast.Num(-1.0), c), f) for c, f in right]
-        if e.op == "*":
-            terms = [(_times(cl, cr), _times(fl, fr)) for cl, fl in left for cr, fr in right]
-            return terms if len(terms) <= 4 * MAX_TERMS else None
+        inner = _expand(e.left)
+        if inner is None:
+            return None
+        return [(ast.BinOp("/", c if c is not None else ast.Num(1.0), e.right), f)
+                for c, f in inner]  # fmt: skip
+    left, right = _expand(e.left), _expand(e.right)
+    if left is None or right is None:
         return None
-    if type(e) is ast.Pow and type(e.exponent) is ast.Num:
-        k = e.exponent.value
-        if float(k).is_integer() and 1 <= k <= 4:
-            base = _expand(e.base)
-            if base is None:
-                return None
-            terms = base
-            for _ in range(int(k) - 1):
-                terms = [(_times(c1, c2), _times(f1, f2)) for c1, f1 in terms for c2, f2 in base]
-            return terms
-    return None
+    if e.op == "+":
+        return left + right
+    if e.op == "-":
+        return left + _negated(right)
+    terms = [(_times(cl, cr), _times(fl, fr)) for cl, fl in left for cr, fr in right]  # *
+    return terms if len(terms) <= 4 * MAX_TERMS else None
+
+
+@_expand_mixed.register(ast.Pow)
+def _expand_pow(e):
+    k = e.exponent
+    if type(k) is not ast.Num or not float(k.value).is_integer() or not 1 <= k.value <= 4:
+        return None
+    base = _expand(e.base)
+    if base is None:
+        return None
+    terms = base
+    for _ in range(int(k.value) - 1):
+        terms = [(_times(c1, c2), _times(f1, f2)) for c1, f1 in terms for c2, f2 in base]
+    return terms
 
 
 @lru_cache(maxsize=256)
@@ -321,37 +386,15 @@ def _fold_sum(items):
     return out
 
 
-def _separable_core(n, op: str):
-    """The expression (and min or max) that reducing formula ``n`` by ``op`` comes down to in
-    ``reduce_formula`` and ``reduce_expr``, when that is a parameter-and-signal expression."""
-    t = type(n)
-    if t is ast.Not:
-        return _separable_core(n.arg, _FLIP[op])
-    if t in (ast.Always, ast.Historically, ast.Eventually, ast.Once):
-        same = (op == "min") == (t in (ast.Always, ast.Historically))
-        return _separable_core(n.arg, op) if same and n.interval is None else None
-    if t is ast.Pred and n.op in (">", ">=", "<", "<="):
-        pos, neg = (n.left, n.right) if n.op in (">", ">=") else (n.right, n.left)
-        if _time_invariant(neg):
-            return _expr_core(pos, op)
-        if _time_invariant(pos):
-            return _expr_core(neg, _FLIP[op])
-    return None
-
-
-def _expr_core(e, op: str):
-    """``_separable_core`` for an expression, following the branches of ``reduce_expr``."""
-    if _time_invariant(e):
+def _separable_core(n, op: str, is_expr: bool = False):
+    """The parameter-and-signal expression (and min or max) that reducing ``n`` by ``op`` comes
+    down to, following the steps of ``reduce_formula`` and ``reduce_expr``; else None."""
+    if is_expr and _time_invariant(n):
         return None
-    if type(e) is ast.Neg:
-        return _expr_core(e.arg, _FLIP[op])
-    if type(e) is ast.Func and e.name in ("sqrt", "exp"):
-        return _expr_core(e.arg, op)
-    if type(e) is ast.BinOp and e.op in "+-" and _time_invariant(e.right):
-        return _expr_core(e.left, op)
-    if type(e) is ast.BinOp and e.op in "+-" and _time_invariant(e.left):
-        return _expr_core(e.right, op if e.op == "+" else _FLIP[op])
-    return (e, op) if ast.has_params(e) else None
+    step = (expr_step if is_expr else formula_step)(n, op)
+    if step is not None:
+        return _separable_core(step[0], step[1], step[2])
+    return (n, op) if is_expr and ast.has_params(n) else None
 
 
 def _prefetch_separable(children, ctx: Context, op: str) -> None:
