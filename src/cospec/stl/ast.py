@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 # Child fields of each registered node type. A field holds a node, a tuple of nodes (And, Or)
 # or None (an unbounded interval).
@@ -23,6 +24,17 @@ def node(*child_fields: str):
 
     def register(cls):
         cls = dataclass(frozen=True)(cls)
+        field_hash = cls.__hash__
+
+        def cached_hash(self):  # trees are immutable: hash each node once, not per lookup
+            try:
+                return self.__dict__["_hash"]
+            except KeyError:
+                h = field_hash(self)
+                object.__setattr__(self, "_hash", h)
+                return h
+
+        cls.__hash__ = cached_hash
         CHILD_FIELDS[cls] = child_fields
         return cls
 
@@ -339,11 +351,13 @@ def substitute(n, values: dict[str, float]):
     return _substitute(n, values)
 
 
+@lru_cache(maxsize=4096)
 def has_signals(n) -> bool:
     """Whether an expression reads any signal (i.e. depends on time)."""
-    return any(type(c) is Signal for c in walk(n))
+    return type(n) is Signal or any(has_signals(c) for c in children(n))
 
 
+@lru_cache(maxsize=4096)
 def has_params(n) -> bool:
     """Whether a tree contains a free parameter."""
-    return any(type(c) is Param for c in walk(n))
+    return type(n) is Param or any(has_params(c) for c in children(n))
