@@ -1,0 +1,457 @@
+"""Exact shortcuts for the robustness at time 0, apart from the definition in ``semantics``.
+
+Each rule here returns what ``semantics.evaluate(node, ctx)[..., 0]`` returns, without computing
+the whole signal where it can; a node type without a rule falls back to the definition.
+
+- Pointwise connectives at time 0 need their children at time 0 only.
+- Past-time operators at time 0 see one sample (``prev`` sees none).
+- Under an unbounded ``G`` (or ``F``) a minimum over time is pushed through the tree as far as it
+  stays exact: through conjunctions (``min`` commutes with ``min``), negation, predicates whose
+  one side does not depend on time (``min_t (e_t - c) = min_t e_t - c``) and monotone functions
+  (``min_t sqrt(q_t) = sqrt(min_t q_t)``).
+- An expression mixing parameters and signals, like ``(x - cx)**2 + (y - cy)**2``, is expanded
+  into parameter coefficients times signal features. One matrix product ranks the steps of
+  every trace for every parameter vector, and the original expression is recomputed at the
+  step ranked first. The expansion rounds differently from the original expression, so two
+  steps whose values differ by about 1e-16 relative could be ranked the wrong way round; no
+  test or benchmark has met such a tie.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from cospec.stl import ast
+from cospec.stl.semantics import (
+    CONNECTIVES,
+    INF,
+    Context,
+    eval_expr,
+    evaluate,
+    full_time,
+)
+
+# Elements per temporary array when values depend on both parameters and time.
+CHUNK_ELEMENTS = 1 << 21
+
+_FLIP = {"min": "max", "max": "min"}
+_FILL = {"min": INF, "max": -INF}
+
+
+def _time_invariant(e) -> bool:
+    return not ast.has_signals(e)
+
+
+def _const_interval(interval) -> bool:
+    return interval is None or (type(interval.lo) is ast.Num and type(interval.hi) is ast.Num)
+
+
+def _as_reduced(value):
+    """A time-invariant (M, 1, 1) value as (M, 1), to combine with (M, N) reductions."""
+    return value[..., 0] if np.ndim(value) == 3 else value
+
+
+def masked_reduce(arr, ctx: Context, op: str) -> np.ndarray:
+    """min or max over time of a (M, N, T)-broadcastable value, honouring trace lengths."""
+    arr = full_time(arr, ctx)
+    if ctx.valid is not None:
+        arr = np.where(ctx.valid[None], arr, _FILL[op])
+    return arr.min(axis=-1) if op == "min" else arr.max(axis=-1)
+
+
+def _definition_at_zero(n, ctx: Context):
+    return full_time(evaluate(n, ctx), ctx)[..., 0]
+
+
+# ---------------------------------------------------------------------------- time 0
+
+value_at_zero = ast.Dispatch("robustness at time 0", _definition_at_zero)
+"""``value_at_zero(node, ctx)``: robustness at time 0, broadcastable to (M, N)."""
+
+
+@value_at_zero.register(ast.Const)
+def _const(n, ctx):
+    return evaluate(n, ctx)
+
+
+@value_at_zero.register(ast.Pred)
+def _pred(n, ctx):
+    first = ctx.first_sample()
+    return full_time(evaluate(n, first), first)[..., 0]
+
+
+@value_at_zero.register(*CONNECTIVES)
+def _connective(n, ctx):
+    return CONNECTIVES[type(n)]([value_at_zero(c, ctx) for c in ast.children(n)])
+
+
+def _future_at_zero(op: str):
+    def rule(n, ctx):
+        if n.interval is None:
+            return reduce_formula(n.arg, ctx, op)
+        if not _const_interval(n.interval):
+            return _definition_at_zero(n, ctx)
+        a, b = int(n.interval.lo.value), int(n.interval.hi.value)
+        if a >= ctx.T:
+            return np.float64(_FILL[op])
+        arr = full_time(evaluate(n.arg, ctx), ctx)[..., a : b + 1]
+        if ctx.valid is not None:
+            arr = np.where(ctx.valid[None, :, a : b + 1], arr, _FILL[op])
+        return arr.min(axis=-1) if op == "min" else arr.max(axis=-1)
+
+    return rule
+
+
+value_at_zero.register(ast.Always)(_future_at_zero("min"))
+value_at_zero.register(ast.Eventually)(_future_at_zero("max"))
+
+
+def _past_at_zero(op: str):
+    # over [0-b, 0-a]: the sample at 0 when a = 0, else nothing (the neutral element)
+    def rule(n, ctx):
+        if n.interval is None or n.interval.lo == ast.Num(0.0):
+            return value_at_zero(n.arg, ctx)
+        if not _const_interval(n.interval):
+            return _definition_at_zero(n, ctx)
+        return np.float64(_FILL[op])
+
+    return rule
+
+
+value_at_zero.register(ast.Historically)(_past_at_zero("min"))
+value_at_zero.register(ast.Once)(_past_at_zero("max"))
+
+
+@value_at_zero.register(ast.Since)
+def _since(n, ctx):
+    # only t' = 0 is in reach, where the left side's range (0, 0] is empty
+    if n.interval is None or n.interval.lo == ast.Num(0.0):
+        return value_at_zero(n.right, ctx)
+    if not _const_interval(n.interval):
+        return _definition_at_zero(n, ctx)
+    return np.float64(-INF)
+
+
+@value_at_zero.register(ast.Prev)
+def _prev(n, ctx):
+    return np.float64(-INF if n.strong else INF)
+
+
+@value_at_zero.register(ast.Rise)
+def _rise(n, ctx):
+    return value_at_zero(n.arg, ctx)  # min(-(-inf), arg(0))
+
+
+@value_at_zero.register(ast.Fall)
+def _fall(n, ctx):
+    return -value_at_zero(n.arg, ctx)  # min(+inf, -arg(0))
+
+
+# ---------------------------------------------------------------------------- min/max over time
+#
+# A "step" says how the min (or max) over time of a node passes to one child: the child, the
+# reduction it takes (the same or flipped), whether it is an expression, and how the child's
+# reduction gives the node's. ``reduce_formula`` and ``reduce_expr`` follow the steps; where a
+# node has none, its whole signal is reduced. The same steps tell ``_prefetch_separable`` which
+# expressions a conjunction's children come down to.
+
+formula_step = ast.Dispatch("reduction step of a formula", lambda n, op: None)
+expr_step = ast.Dispatch("reduction step of an expression", lambda e, op: None)
+
+
+def _negate(value, ctx):
+    return -value
+
+
+@formula_step.register(ast.Not)
+def _not_step(n, op):
+    return n.arg, _FLIP[op], False, _negate
+
+
+def _accumulating_step(kind: str):
+    # min over t of an unbounded suffix (G) or prefix (H) minimum is the minimum of everything
+    def step(n, op):
+        if op == kind and n.interval is None:
+            return n.arg, op, False, lambda value, ctx: value
+        return None
+
+    return step
+
+
+formula_step.register(ast.Always, ast.Historically)(_accumulating_step("min"))
+formula_step.register(ast.Eventually, ast.Once)(_accumulating_step("max"))
+
+
+@formula_step.register(ast.Pred)
+def _pred_step(n, op):
+    if n.op not in (">", ">=", "<", "<="):
+        return None
+    pos, neg = (n.left, n.right) if n.op in (">", ">=") else (n.right, n.left)  # pos - neg
+    if _time_invariant(neg):
+        return pos, op, True, lambda value, ctx: value - _as_reduced(eval_expr(neg, ctx))
+    if _time_invariant(pos):
+        return neg, _FLIP[op], True, lambda value, ctx: _as_reduced(eval_expr(pos, ctx)) - value
+    return None
+
+
+@expr_step.register(ast.Neg)
+def _neg_step(e, op):
+    return e.arg, _FLIP[op], True, _negate
+
+
+_MONOTONE = {"sqrt": np.sqrt, "exp": np.exp}
+
+
+@expr_step.register(ast.Func)
+def _func_step(e, op):
+    f = _MONOTONE.get(e.name)
+    return None if f is None else (e.arg, op, True, lambda value, ctx: f(value))
+
+
+@expr_step.register(ast.BinOp)
+def _binop_step(e, op):
+    if e.op not in "+-":
+        return None
+    if _time_invariant(e.right):
+        if e.op == "+":
+            return e.left, op, True, lambda value, ctx: value + _as_reduced(eval_expr(e.right, ctx))
+        return e.left, op, True, lambda value, ctx: value - _as_reduced(eval_expr(e.right, ctx))
+    if _time_invariant(e.left):
+        if e.op == "+":
+            return e.right, op, True, lambda value, ctx: _as_reduced(eval_expr(e.left, ctx)) + value
+        return (
+            e.right,
+            _FLIP[op],
+            True,
+            lambda value, ctx: _as_reduced(eval_expr(e.left, ctx)) - value,
+        )
+    return None
+
+
+def _follow(step, ctx: Context):
+    child, child_op, is_expr, outer = step
+    return outer((reduce_expr if is_expr else reduce_formula)(child, ctx, child_op), ctx)
+
+
+def _reduce_by_step(n, ctx, op):
+    step = formula_step(n, op)
+    if step is None:
+        return masked_reduce(evaluate(n, ctx), ctx, op)
+    return _follow(step, ctx)
+
+
+reduce_formula = ast.Dispatch("reduce over time", _reduce_by_step)
+"""``reduce_formula(node, ctx, op)``: min or max over the whole (valid) time axis."""
+
+
+@reduce_formula.register(ast.And, ast.Or)
+def _reduce_nary(n, ctx, op):
+    if (op == "min") != (type(n) is ast.And):
+        return masked_reduce(evaluate(n, ctx), ctx, op)
+    ufunc = np.minimum if op == "min" else np.maximum
+    _prefetch_separable(n.args, ctx, op)
+    out = None
+    for a in n.args:
+        value = reduce_formula(a, ctx, op)
+        out = value if out is None else ufunc(out, value)
+    return out
+
+
+# ---------------------------------------------------------------------------- expressions
+
+
+def reduce_expr(e, ctx: Context, op: str):
+    """min or max over time of an expression, pushed through monotone operations."""
+    key = ("expr", e, op)
+    if key in ctx.cache:
+        return ctx.cache[key]
+    step = None if _time_invariant(e) else expr_step(e, op)
+    if _time_invariant(e):
+        result = _as_reduced(eval_expr(e, ctx))
+    elif step is not None:
+        result = _follow(step, ctx)
+    else:
+        terms = separable_terms(e) if ctx.P is not None and ast.has_params(e) else None
+        if terms is not None:
+            result = _reduce_separable([(e, terms)], ctx, op)
+        else:
+            result = masked_reduce(eval_expr(e, ctx), ctx, op)
+    ctx.cache[key] = result
+    return result
+
+
+# -- expressions that mix parameters and signals
+
+MAX_TERMS = 12
+
+
+def _times(a, b):
+    """Product of two coefficients or features (None stands for the constant 1)."""
+    if a is None:
+        return b
+    if b is None:
+        return a
+    return ast.BinOp("*", a, b)
+
+
+_expand_mixed = ast.Dispatch("expand into coefficients and features", lambda e: None)
+
+
+def _expand(e):
+    """``e`` as a list of (coefficient, feature) terms: coefficients depend on parameters only,
+    features on signals only (None for 1). None when ``e`` does not split that way."""
+    if _time_invariant(e):
+        return [(e, None)]
+    if not ast.has_params(e):
+        return [(None, e)]
+    return _expand_mixed(e)
+
+
+def _negated(terms):
+    return [(_times(ast.Num(-1.0), c), f) for c, f in terms]
+
+
+@_expand_mixed.register(ast.Neg)
+def _expand_neg(e):
+    inner = _expand(e.arg)
+    return None if inner is None else _negated(inner)
+
+
+@_expand_mixed.register(ast.BinOp)
+def _expand_binop(e):
+    if e.op == "/":
+        if not _time_invariant(e.right):
+            return None
+        inner = _expand(e.left)
+        if inner is None:
+            return None
+        return [(ast.BinOp("/", c if c is not None else ast.Num(1.0), e.right), f)
+                for c, f in inner]  # fmt: skip
+    left, right = _expand(e.left), _expand(e.right)
+    if left is None or right is None:
+        return None
+    if e.op == "+":
+        return left + right
+    if e.op == "-":
+        return left + _negated(right)
+    terms = [(_times(cl, cr), _times(fl, fr)) for cl, fl in left for cr, fr in right]  # *
+    return terms if len(terms) <= 4 * MAX_TERMS else None
+
+
+@_expand_mixed.register(ast.Pow)
+def _expand_pow(e):
+    k = e.exponent
+    if type(k) is not ast.Num or not float(k.value).is_integer() or not 1 <= k.value <= 4:
+        return None
+    base = _expand(e.base)
+    if base is None:
+        return None
+    terms = base
+    for _ in range(int(k.value) - 1):
+        terms = [(_times(c1, c2), _times(f1, f2)) for c1, f1 in terms for c2, f2 in base]
+    return terms
+
+
+@lru_cache(maxsize=256)
+def separable_terms(e):
+    """``e`` as sum_k coef_k(params) * feature_k(signals), grouped, or None.
+
+    Terms whose coefficient is a plain number are folded into one feature; the constant term is
+    dropped (it does not move the arg-min/arg-max over time).
+    """
+    terms = _expand(e)
+    if terms is None:
+        return None
+    fixed = []  # (number, feature): coefficient without parameters
+    by_feature: dict = {}
+    for coef, feat in terms:
+        if feat is None:
+            continue
+        if coef is None or not ast.has_params(coef):
+            fixed.append((coef, feat))
+        else:
+            by_feature.setdefault(feat, []).append(coef)
+    out = [(_fold_sum(coefs), feat) for feat, coefs in by_feature.items()]
+    if fixed:
+        out.append((None, _fold_sum([_times(c, f) for c, f in fixed])))
+    return tuple(out) if 0 < len(out) <= MAX_TERMS else None
+
+
+def _fold_sum(items):
+    out = items[0]
+    for item in items[1:]:
+        out = ast.BinOp("+", out, item)
+    return out
+
+
+def _separable_core(n, op: str, is_expr: bool = False):
+    """The parameter-and-signal expression (and min or max) that reducing ``n`` by ``op`` comes
+    down to, following the steps of ``reduce_formula`` and ``reduce_expr``; else None."""
+    if is_expr and _time_invariant(n):
+        return None
+    step = (expr_step if is_expr else formula_step)(n, op)
+    if step is not None:
+        return _separable_core(step[0], step[1], step[2])
+    return (n, op) if is_expr and ast.has_params(n) else None
+
+
+def _prefetch_separable(children, ctx: Context, op: str) -> None:
+    """Reduce together the children's parameter-and-signal expressions that share features
+    (the hazards of the goal template): one matrix product for them all, results cached for
+    ``reduce_expr``."""
+    if ctx.P is None:
+        return
+    groups: dict = {}
+    for child in children:
+        core = _separable_core(child, op)
+        if core is None or ("expr", core[0], core[1]) in ctx.cache:
+            continue
+        terms = separable_terms(core[0])
+        if terms is not None:
+            key = (tuple(feat for _, feat in terms), core[1])
+            groups.setdefault(key, {})[core[0]] = terms
+    for (_, core_op), members in groups.items():
+        if len(members) > 1:
+            items = list(members.items())
+            per = max(1, CHUNK_ELEMENTS // max(1, ctx.M * ctx.N * ctx.T))
+            for i in range(0, len(items), per):
+                _reduce_separable(items[i : i + per], ctx, core_op)
+
+
+def _reduce_separable(items, ctx: Context, op: str):
+    """min or max over time of parameter-and-signal expressions sharing their features.
+
+    ``items``: (expression, terms) pairs. The arg-min over time is found with one matrix product
+    of the coefficients (G*M, K) by the features (K, N*T); each value is then recomputed from the
+    original expression at that step, so it is the number a plain evaluation gives there.
+    Results are cached for ``reduce_expr``; the first item's is returned.
+    """
+    M, N, T = ctx.M, ctx.N, ctx.T
+    features = tuple(feat for _, feat in items[0][1])
+    coefs = np.empty((len(items) * M, len(features)))
+    for g, (_, terms) in enumerate(items):
+        for k, (coef, _) in enumerate(terms):
+            rows = slice(g * M, (g + 1) * M)
+            if coef is None:
+                coefs[rows, k] = 1.0
+            else:
+                coefs[rows, k] = np.broadcast_to(np.asarray(eval_expr(coef, ctx)).reshape(-1), (M,))
+    key = ("features", features)
+    feats = ctx.cache.get(key)
+    if feats is None:  # shared by every expression with the same features (e.g. each hazard)
+        feats = np.empty((len(features), N * T))
+        for k, feat in enumerate(features):
+            feats[k] = np.broadcast_to(eval_expr(feat, ctx), (1, N, T)).reshape(-1)
+        ctx.cache[key] = feats
+    approx = (coefs @ feats).reshape(len(items) * M, N, T)
+    if ctx.valid is not None:
+        approx[:, ~ctx.valid] = _FILL[op]
+    idx = approx.argmin(axis=-1) if op == "min" else approx.argmax(axis=-1)
+    traces = np.arange(N)[None, :]
+    for g, (e, _) in enumerate(items):
+        picked = ctx.columns[:, 0, traces, idx[g * M : (g + 1) * M]][..., None]  # (S, M, N, 1)
+        exact = eval_expr(e, Context(picked, ctx.P, ctx.param_index, None))
+        ctx.cache[("expr", e, op)] = np.broadcast_to(exact, (M, N, 1))[..., 0]
+    return ctx.cache[("expr", items[0][0], op)]
