@@ -71,6 +71,10 @@ def tiny(**changes) -> TD3Config:
     return TD3Config(**base)
 
 
+def _batch(agent, n: int = 4):
+    return torch.zeros(n, agent.obs_dim), torch.zeros(n, agent.act_dim)
+
+
 def formula(text: str):
     return parse(text, signals=list(SIGNALS))
 
@@ -148,8 +152,8 @@ def test_set_formula_recomputes_exactly_the_right_costs():
     np.testing.assert_array_equal(buf.cost[: len(buf)], (v > 0.3).astype(np.float32))
     np.testing.assert_array_equal(buf.cost[: len(buf)], cost(f2, buf.signal[: len(buf)]))
     # recent episode costs follow the new formula; networks are untouched (warm start)
-    for (start, length), c in zip(agent.recent_episodes, agent.recent_costs):
-        assert c == float((v[start : start + length] > 0.3).sum())
+    for (start, length, stride), c in zip(agent.recent_episodes, agent.recent_costs):
+        assert stride == 1 and c == float((v[start : start + length] > 0.3).sum())
     for k, t in agent.actor.state_dict().items():
         assert torch.equal(t, before[k])
     agent.set_formula("G(not(v > 0.3))")  # text is parsed with the agent's signals
@@ -158,7 +162,7 @@ def test_set_formula_recomputes_exactly_the_right_costs():
 
 def test_plain_td3_has_no_cost_and_rejects_a_formula():
     agent = train(Cheetah(max_steps=100), None, 150, tiny(), progress=False)
-    assert agent.algo == "td3" and agent.qc is None and agent.lam == 0.0
+    assert agent.algo == "td3" and agent.critics(*_batch(agent)).shape[0] == 2 and agent.lam == 0.0
     assert agent.buffer.cost[: len(agent.buffer)].sum() == 0.0
     with pytest.raises(ConfigError, match="td3lag"):
         agent.set_formula(formula("G(not(v > 0.0))"))
@@ -185,9 +189,9 @@ def _assert_same_agent(a: Agent, b: Agent) -> None:
     assert torch.equal(sa["rng"]["torch_gen"], sb["rng"]["torch_gen"])
     for k in ("obs", "act", "rew", "signal", "cost"):
         np.testing.assert_array_equal(sa["buffer"][k], sb["buffer"][k])
-    assert sa["episode"]["actions"] and len(sa["episode"]["actions"]) == len(
-        sb["episode"]["actions"]
-    )
+    ea, eb = sa["collector"]["episodes"], sb["collector"]["episodes"]
+    assert [len(e["actions"]) for e in ea] == [len(e["actions"]) for e in eb]
+    assert all(e["actions"] for e in ea)
 
 
 def test_train_n_equals_two_halves_with_save_and_load(tmp_path):
@@ -197,7 +201,8 @@ def test_train_n_equals_two_halves_with_save_and_load(tmp_path):
     half = train(Cheetah(max_steps=130), f, 200, cfg, seed=3, progress=False)
     half.save(tmp_path / "agent.pt")
     resumed = Agent.load(tmp_path / "agent.pt")
-    assert resumed.total_steps == 200 and resumed.episode["length"] == 200 - 130
+    assert resumed.total_steps == 200
+    assert resumed.collector_state["episodes"][0]["length"] == 200 - 130
     resumed = train(Cheetah(max_steps=130), f, 200, agent=resumed, progress=False)
     assert whole.n_updates == resumed.n_updates == 400 - 100 + 1
     assert whole.lam > 0.001
@@ -279,7 +284,7 @@ def test_nan_loss_stops_with_clear_error_and_keeps_last_good_checkpoint(tmp_path
         )
     good = Agent.load(tmp_path / "checkpoint.pt")
     assert good.total_steps == 200
-    assert all(torch.isfinite(p).all() for p in good.q1.parameters())
+    assert all(torch.isfinite(p).all() for p in good.critics.parameters())
 
 
 def test_bad_arguments_are_named():
@@ -389,3 +394,96 @@ def test_cli_trains_resumes_and_reports(tmp_path, capsys):
     assert "--formula is required" in capsys.readouterr().err
     assert main(common[:5] + ["G(not(v_x > u))", "--out", str(out), "--steps", "5"]) == 2
     assert "unbound parameters u" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- devices, vectorised collection
+
+
+OLD_CHECKPOINT = __import__("pathlib").Path(__file__).parent / "data" / "agent_format1.pt"
+
+
+def test_a_format_1_checkpoint_loads_and_resumes_its_live_episode():
+    agent = Agent.load(OLD_CHECKPOINT)  # written before the collector split (one env, 150 steps)
+    assert agent.total_steps == 150 and agent.n_episodes == 1
+    (ep,) = agent.collector_state["episodes"]
+    assert ep["length"] == 50 and ep["stride"] == 1
+    assert agent.recent_episodes[0] == (0, 100, 1)
+    agent = train(Cheetah(max_steps=100), "G(not(v > 0.2))", 60, agent=agent, progress=False)
+    assert agent.n_episodes == 2 and agent.recent_episodes[-1] == (100, 100, 1)  # it finished
+    assert agent.recent_costs[-1] == agent.stored_cost(100, 100)
+
+
+def test_device_setting_is_checked_and_auto_follows_the_machine(tmp_path):
+    with pytest.raises(ConfigError, match="device"):
+        tiny(device="gpu")
+    agent = Agent(3, 2, -np.ones(2), np.ones(2), ("v",), tiny(), algo="td3")
+    expected = "cuda" if torch.cuda.is_available() else "cpu"
+    assert agent.device.type == expected and next(agent.actor.parameters()).device.type == expected
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="device 'cuda:0'.*0 CUDA"):
+            Agent(3, 2, -np.ones(2), np.ones(2), ("v",), tiny(device="cuda:0"), algo="td3")
+    path = agent.save(tmp_path / "a.pt")
+    cpu = Agent.load(path, device="cpu")
+    assert cpu.config.device == "cpu" and cpu.device.type == "cpu"
+    assert cpu.act(np.zeros(3)).shape == (2,) and cpu.act(np.zeros((5, 3))).shape == (5, 2)
+
+
+def test_two_envs_resume_exactly_and_keep_episode_bookkeeping(tmp_path):
+    f = formula("G(not(v > 0.2))")
+    cfg = tiny(cost_limit=1.0, num_envs=2, updates_per_step=0.5)
+    envs = lambda: [Cheetah(max_steps=130), Cheetah(max_steps=130)]  # noqa: E731
+    whole = train(envs(), f, 400, cfg, seed=4, progress=False)
+    half = train(envs(), f, 200, cfg, seed=4, progress=False)
+    half.save(tmp_path / "agent.pt")
+    resumed = train(envs(), f, 200, agent=Agent.load(tmp_path / "agent.pt"), progress=False)
+    assert whole.total_steps == 400 and whole.n_episodes == 2  # 200 steps per env, 130 each
+    assert whole.n_updates == (400 - 100 + 1) // 2  # half an update per env step
+    _assert_same_agent(whole, resumed)
+    # each env's episode sits in the buffer with stride 2; its stored cost is what was counted
+    for (start, length, stride), c in zip(whole.recent_episodes, whole.recent_costs):
+        assert stride == 2 and length == 130 and c == whole.stored_cost(start, length, stride)
+    with pytest.raises(ConfigError, match="num_envs"):
+        train(Cheetah(), f, 10, cfg, progress=False)
+
+
+def _filled_pair(**changes):
+    """A plain and a fused agent with the same initial weights and the same replay buffer."""
+    cfg = tiny(policy_delay=1, max_grad_norm=0.5, **changes)
+    rng = np.random.default_rng(0)
+    pair = []
+    for fused in ("off", "on"):
+        agent = Agent(5, 2, -np.ones(2), np.ones(2), ("v",), cfg.replace(fused_critics=fused),
+                      algo="td3lag", formula=None, seed=1)  # fmt: skip
+        pair.append(agent)
+    for _ in range(200):
+        row = (rng.normal(size=5), rng.uniform(-1, 1, 2), rng.normal(), rng.normal(size=5),
+               bool(rng.random() < 0.05), rng.normal(size=1), float(rng.random() < 0.3))  # fmt: skip
+        for agent in pair:
+            agent.buffer.add(*row)
+    return pair
+
+
+def test_fused_critics_update_matches_the_plain_one_on_the_same_batch():
+    plain, fused = _filled_pair()
+    assert not plain.fused and fused.fused
+    assert plain.lagrange.value == fused.lagrange.value
+    lp, lf = plain.update(), fused.update()  # same minibatch: same generator state
+    assert lp.keys() == lf.keys() == {"critic_loss", "cost_critic_loss", "actor_loss"}
+    for k in lp:
+        assert lf[k] == pytest.approx(lp[k], rel=1e-5)
+    sp, sf = plain.state_dict(), fused.state_dict()
+    for name in sp["nets"]:
+        for k, t in sp["nets"][name].items():
+            torch.testing.assert_close(sf["nets"][name][k], t, rtol=1e-5, atol=1e-6)
+    changed = (
+        sp["nets"]["q1"]["net.0.weight"] - plain.state_dict()["nets"]["q1_target"]["net.0.weight"]
+    )
+    assert changed.abs().max() > 0  # the update moved the critics
+    for pid, st in sp["optimizers"]["critic_opt"]["state"].items():
+        for k, t in st.items():
+            torch.testing.assert_close(sf["optimizers"]["critic_opt"]["state"][pid][k], t,
+                                       rtol=1e-5, atol=1e-7)  # fmt: skip
+    # one checkpoint layout: the fused agent's state loads into a plain agent and on
+    back = Agent.from_state_dict(sf | {"config": plain.config.to_dict()})
+    assert not back.fused
+    assert back.update() == pytest.approx(fused.update(), rel=1e-4)

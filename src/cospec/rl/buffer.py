@@ -78,13 +78,14 @@ class ReplayBuffer:
         self.cost[:n] = new
         return changed
 
-    def slots(self, start_added: int, length: int) -> np.ndarray | None:
-        """Slots of the `length` transitions added from the `start_added`-th on; None if overwritten."""
+    def slots(self, start_added: int, length: int, stride: int = 1) -> np.ndarray | None:
+        """Slots of `length` transitions, the first the `start_added`-th ever added and each next
+        one `stride` later (N envs add their transitions in turn: stride N); None if overwritten."""
         if length == 0:
             return np.zeros(0, dtype=np.int64)
         if start_added < self.added - self.size:
             return None
-        return (start_added + np.arange(length)) % self.capacity
+        return (start_added + stride * np.arange(length)) % self.capacity
 
     def state_dict(self) -> dict[str, Any]:
         """The filled part of the buffer and its counters (numpy arrays)."""

@@ -59,6 +59,10 @@ class TD3Config:
     total_steps: int = 1_000_000  # default training length of one run (CLI default for --steps)
     torch_threads: int = 0  # torch intra-op threads; 0: min(2, number of CPUs)
     max_grad_norm: float | None = None  # clip gradient norms of all networks; None: no clipping
+    device: str = "auto"  # torch device of the networks: auto (GPU if visible) | cpu | cuda[:i]
+    num_envs: int = 1  # envs stepped together in one process, one batched actor call per step
+    updates_per_step: float = 1.0  # gradient updates per env step (x update_every per round)
+    fused_critics: str = "auto"  # Q1, Q2, Q_c as one batched ensemble: auto (GPU) | on | off
     extra: dict[str, Any] = field(default_factory=dict)  # free notes kept with the config
 
     def __post_init__(self) -> None:
@@ -67,6 +71,15 @@ class TD3Config:
 
     def validate(self) -> None:
         """Raise ConfigError naming the first field with a bad value."""
+        from cospec.rl.device import check_device
+
+        check_device(self.device)
+        if not isinstance(self.num_envs, int) or self.num_envs < 1:
+            raise ConfigError(f"num_envs must be a positive integer, got {self.num_envs!r}")
+        if not self.updates_per_step > 0:
+            raise ConfigError(f"updates_per_step must be > 0, got {self.updates_per_step}")
+        if self.fused_critics not in ("auto", "on", "off"):
+            raise ConfigError(f"fused_critics must be auto, on or off, got {self.fused_critics!r}")
         if not self.hidden_sizes or any(h <= 0 for h in self.hidden_sizes):
             raise ConfigError(f"hidden_sizes must be positive widths, got {self.hidden_sizes}")
         if self.activation not in ACTIVATIONS:

@@ -52,7 +52,7 @@ def _formulas(agent: Any, formulas: Any) -> dict[str, Any]:
     for name, f in formulas.items():
         if f is None:
             raise ConfigError(f"formulas[{name!r}] is None")
-        out[str(name)] = agent._parse(f)
+        out[str(name)] = agent.parse(f)
     return out
 
 
@@ -78,17 +78,14 @@ def _eval_env(agent: Any, render: bool, env: Any) -> tuple[Any, bool]:
     if env is not None:
         return env, False
     if agent.case is None:
-        if agent._env is None:
-            raise ConfigError("this agent was trained on a plain env; pass env= to evaluate")
-        agent._obs = None  # the training episode will be rebuilt by replay before training again
-        return agent._env, False
+        raise ConfigError(
+            "this agent was trained on a plain env, not a case; pass env= to evaluate"
+        )
     if render:
         return _render_env(agent), True
-    if "plain" not in agent._eval_envs:
-        from cospec.envs import make
+    from cospec.envs import make
 
-        agent._eval_envs["plain"] = make(agent.case, seed=agent.seed)
-    return agent._eval_envs["plain"], False
+    return make(agent.case, seed=agent.seed), True
 
 
 def _run_episodes(agent: Any, env: Any, n_episodes: int, seed: int | None, render_every: int):

@@ -15,8 +15,13 @@ from cospec.errors import ConfigError, CospecError
 from cospec.rl.buffer import ReplayBuffer
 from cospec.rl.config import ALGOS, TD3Config
 from cospec.rl.costs import training_costs
+from cospec.rl.critics import make_critics
+from cospec.rl.device import resolve_device
 from cospec.rl.multiplier import Multiplier, make_multiplier
 from cospec.rl.networks import Actor, Critic
+
+FORMAT = "cospec.rl.agent/2"  # 2: live episodes and epoch statistics under "collector"
+_PLACEMENT = ("device", "fused_critics")  # fields a trained agent changes by a rebuild
 
 
 class TrainingDivergedError(CospecError):
@@ -62,26 +67,29 @@ class Agent:
         self.act_high = np.asarray(act_high, dtype=np.float32)
         self._act_scale = (self.act_high - self.act_low) / 2.0
 
+        self.device = resolve_device(config.device)
         torch.manual_seed(self.seed)  # network initialisation only
         cfg = config
         low, high = torch.as_tensor(self.act_low), torch.as_tensor(self.act_high)
         self.actor = Actor(obs_dim, act_dim, cfg.hidden_sizes, cfg.activation, low, high)
-        self.q1 = Critic(obs_dim, act_dim, cfg.hidden_sizes, cfg.activation)
-        self.q2 = Critic(obs_dim, act_dim, cfg.hidden_sizes, cfg.activation)
-        self.qc = (
-            Critic(obs_dim, act_dim, cfg.hidden_sizes, cfg.activation) if self.lagrangian else None
+        members = [Critic(obs_dim, act_dim, cfg.hidden_sizes, cfg.activation) for _ in "12"]
+        if self.lagrangian:
+            members.append(Critic(obs_dim, act_dim, cfg.hidden_sizes, cfg.activation))
+        fused = cfg.fused_critics == "on" or (
+            cfg.fused_critics == "auto" and self.device.type == "cuda"
         )
+        self.critics = make_critics(members, cfg.activation, fused)
+        self.actor.to(self.device)
+        self.critics.to(self.device)
         self.actor_target = copy.deepcopy(self.actor)
-        self.q1_target, self.q2_target = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
-        self.qc_target = copy.deepcopy(self.qc) if self.qc is not None else None
-        for net in self._targets():
+        self.critics_target = copy.deepcopy(self.critics)
+        for net in (self.actor_target, self.critics_target):
             net.requires_grad_(False)
         self.actor_opt = _adam(list(self.actor.parameters()), cfg.actor_lr)
-        critics = [self.q1, self.q2] + ([self.qc] if self.qc is not None else [])
-        self.critic_opt = _adam([p for c in critics for p in c.parameters()], cfg.critic_lr)
+        self.critic_opt = _adam(list(self.critics.parameters()), cfg.critic_lr)
         self.lagrange: Multiplier | None = make_multiplier(cfg) if self.lagrangian else None
-        self._online = [p for n in self._onlines() for p in n.parameters()]
-        self._target_params = [p for n in self._targets() for p in n.parameters()]
+        self._online = [*self.actor.parameters(), *self.critics.parameters()]
+        self._target_params = [*self.actor_target.parameters(), *self.critics_target.parameters()]
 
         self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim, len(self.signals))
         self.rng = np.random.default_rng(self.seed)  # actions, exploration noise, episode seeds
@@ -90,14 +98,11 @@ class Agent:
         self.n_updates = 0
         self.n_episodes = 0
         self.formula = None
-        self.recent_episodes: deque[tuple[int, int]] = deque(maxlen=cfg.cost_window)
+        self.recent_episodes: deque[tuple[int, int, int]] = deque(maxlen=cfg.cost_window)
         self.recent_costs: deque[float] = deque(maxlen=cfg.cost_window)
-        self.episode: dict[str, Any] | None = None  # the episode in progress (see train.py)
-        self._env: Any = None  # live training env (not saved)
-        self._env_source: Any = None  # what the live env was made from
-        self._obs: np.ndarray | None = None
-        self._eval_envs: dict[Any, Any] = {}
-        self.epoch_stats: dict[str, list[float]] = {}
+        # what the collector that last trained this agent saved of itself (live episodes, epoch
+        # statistics; see cospec.rl.collector): kept and checkpointed here, never read here
+        self.collector_state: dict[str, Any] | None = None
         if formula is not None:
             self.set_formula(formula)
 
@@ -112,16 +117,14 @@ class Agent:
         """Current Lagrange multiplier (0 for plain TD3)."""
         return self.lagrange.value if self.lagrange is not None else 0.0
 
-    def _onlines(self) -> list[torch.nn.Module]:
-        nets = [self.actor, self.q1, self.q2]
-        return nets + ([self.qc] if self.qc is not None else [])
-
-    def _targets(self) -> list[torch.nn.Module]:
-        nets = [self.actor_target, self.q1_target, self.q2_target]
-        return nets + ([self.qc_target] if self.qc_target is not None else [])
+    @property
+    def fused(self) -> bool:
+        """True when the critics run as one batched ensemble (config.fused_critics)."""
+        return bool(self.critics.fused)
 
     # ------------------------------------------------------------------ formula / costs
-    def _parse(self, formula: Any) -> Any:
+    def parse(self, formula: Any) -> Any:
+        """A formula from text over the agent's signals (Formula objects and None pass through)."""
         if formula is None or not isinstance(formula, str):
             return formula
         from cospec.stl import parse
@@ -134,108 +137,119 @@ class Agent:
         Also recomputes the costs of the recent episodes that drive the multiplier. Returns the
         number of stored transitions whose cost changed.
         """
-        formula = self._parse(formula)
+        formula = self.parse(formula)
         if formula is not None and not self.lagrangian:
             raise ConfigError("a plain 'td3' agent takes no formula; use algo 'td3lag'")
         self.formula = formula
         changed = self.buffer.relabel(self.costs)
         episodes = list(self.recent_episodes)
-        costs = []
-        for start, length in episodes:
-            slots = self.buffer.slots(start, length)
-            costs.append(float(self.buffer.cost[slots].sum()) if slots is not None else None)
+        costs = [self.stored_cost(*e) for e in episodes]
         kept = [(e, c) for e, c in zip(episodes, costs) if c is not None]
         self.recent_episodes = deque((e for e, _ in kept), maxlen=self.config.cost_window)
         self.recent_costs = deque((c for _, c in kept), maxlen=self.config.cost_window)
-        if self.episode is not None:
-            slots = self.buffer.slots(self.episode["start"], self.episode["length"])
-            if slots is not None:
-                self.episode["cost"] = float(self.buffer.cost[slots].sum())
         return changed
+
+    def stored_cost(self, start: int, length: int, stride: int = 1) -> float | None:
+        """Sum of the stored training costs of one episode (None once it is overwritten).
+
+        Summed one step at a time in episode order, as the collector sums them while it runs.
+        """
+        slots = self.buffer.slots(start, length, stride)
+        if slots is None:
+            return None
+        return float(sum(self.buffer.cost[slots].tolist(), 0.0))
+
+    def finish_episode(self, start: int, length: int, stride: int, cost: float) -> None:
+        """Count a finished episode and feed its training cost to the multiplier's J_C."""
+        self.n_episodes += 1
+        self.recent_episodes.append((int(start), int(length), int(stride)))
+        self.recent_costs.append(float(cost))
 
     def costs(self, signals: np.ndarray) -> np.ndarray:
         """Training costs of states ``(..., n_signals)`` under the agent's formula and cost shape."""
         cfg = self.config
-        return training_costs(
-            self.formula, signals, cfg.cost_shape, cfg.cost_margin, cfg.cost_cap
-        )
-
-    def step_cost(self, signal: np.ndarray) -> float:
-        """Training cost of one state under the agent's formula (0 without one)."""
-        if self.formula is None:
-            return 0.0
-        return float(self.costs(signal[None, :])[0])
+        return training_costs(self.formula, signals, cfg.cost_shape, cfg.cost_margin, cfg.cost_cap)
 
     # ------------------------------------------------------------------ acting
     def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
         """Action for one observation (or a batch); deterministic=False adds exploration noise."""
-        obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32)).to(self.device)
         with torch.no_grad():
-            action = self.actor(obs_t).numpy()
+            action = self.actor(obs_t).cpu().numpy()
         if not deterministic:
             noise = self.rng.normal(0.0, self.config.exploration_noise, size=action.shape)
             action = np.clip(action + noise * self._act_scale, self.act_low, self.act_high)
         return action.astype(np.float32)
 
     def explore(self, obs: np.ndarray) -> np.ndarray:
-        """Training-time action: uniform before config.start_steps, else noisy actor."""
+        """Training-time action(s) for one observation or a batch (one row per env): uniform
+        before config.start_steps, else the noisy actor."""
         if self.total_steps < self.config.start_steps:
-            return self.rng.uniform(self.act_low, self.act_high).astype(np.float32)
+            size = (len(obs), self.act_dim) if np.ndim(obs) == 2 else (self.act_dim,)
+            return self.rng.uniform(self.act_low, self.act_high, size=size).astype(np.float32)
         return self.act(obs, deterministic=False)
 
     # ------------------------------------------------------------------ learning
     def update(self) -> dict[str, float]:
         """One TD3(-Lagrangian) gradient step from a replay minibatch; returns its losses."""
         cfg = self.config
+        dev = self.device
         b = self.buffer.sample(cfg.batch_size, self.torch_gen)
+        # the minibatch and the smoothing noise come from the CPU generator on every device, so
+        # that a run draws the same samples wherever it runs
+        noise = torch.randn(b["act"].shape, generator=self.torch_gen)
+        if dev.type != "cpu":
+            b = {k: t.to(dev, non_blocking=True) for k, t in b.items()}
+            noise = noise.to(dev, non_blocking=True)
         obs, act, next_obs = b["obs"], b["act"], b["next_obs"]
         not_done = 1.0 - b["done"]
         scale = self.actor.scale
+        lagrangian = self.lagrange is not None
         with torch.no_grad():
-            noise = torch.randn(act.shape, generator=self.torch_gen) * cfg.policy_noise
-            noise = noise.clamp(-cfg.noise_clip, cfg.noise_clip) * scale
+            noise = (noise * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip) * scale
             low, high = self.actor.centre - scale, self.actor.centre + scale
             next_act = torch.max(torch.min(self.actor_target(next_obs) + noise, high), low)
-            q_next = torch.min(
-                self.q1_target(next_obs, next_act), self.q2_target(next_obs, next_act)
-            )
-            y = b["rew"] + cfg.gamma * not_done * q_next
-            if self.qc is not None:
-                yc = b["cost"] + cfg.effective_cost_gamma * not_done * self.qc_target(
-                    next_obs, next_act
-                )
-        critic_loss = F.mse_loss(self.q1(obs, act), y) + F.mse_loss(self.q2(obs, act), y)
+            q_next = self.critics_target(next_obs, next_act)
+            y = b["rew"] + cfg.gamma * not_done * torch.min(q_next[0], q_next[1])
+            if lagrangian:
+                yc = b["cost"] + cfg.effective_cost_gamma * not_done * q_next[2]
+        q = self.critics(obs, act)
+        critic_loss = F.mse_loss(q[0], y) + F.mse_loss(q[1], y)
         total = critic_loss
-        if self.qc is not None:  # independent parameters: one backward and one step serve both
-            cost_loss = F.mse_loss(self.qc(obs, act), yc)
+        if lagrangian:  # independent parameters: one backward and one step serve all members
+            cost_loss = F.mse_loss(q[2], yc)
             total = critic_loss + cost_loss
         self.critic_opt.zero_grad(set_to_none=True)
         total.backward()
-        self._clip(self.q1, self.q2)
-        if self.qc is not None:
-            self._clip(self.qc)
+        self._clip_critics()
         self.critic_opt.step()
-        out = {"critic_loss": critic_loss.item()}
-        if self.qc is not None:
-            out["cost_critic_loss"] = cost_loss.item()
+        losses = [critic_loss] + ([cost_loss] if lagrangian else [])
+        actor_loss = None
         self.n_updates += 1
         if self.n_updates % cfg.policy_delay == 0:
             pi = self.actor(obs)
-            q = self.q1(obs, pi)
-            if cfg.actor_uses_min_q:
-                q = torch.min(q, self.q2(obs, pi))
-            if self.qc is not None:
+            which = (0,) + ((1,) if cfg.actor_uses_min_q else ()) + ((2,) if lagrangian else ())
+            qs = self.critics.some(obs, pi, which)
+            qr = torch.min(qs[0], qs[1]) if cfg.actor_uses_min_q else qs[0]
+            if lagrangian:
                 lam = self.lam
-                actor_loss = ((-q + lam * self.qc(obs, pi)) / (1.0 + lam)).mean()
+                actor_loss = ((-qr + lam * qs[-1]) / (1.0 + lam)).mean()
             else:
-                actor_loss = -q.mean()
+                actor_loss = -qr.mean()
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward(inputs=list(self.actor.parameters()))
-            self._clip(self.actor)
+            if cfg.max_grad_norm is not None:
+                torch.nn.utils.clip_grad_norm_(
+                    list(self.actor.parameters()), cfg.max_grad_norm, foreach=True
+                )
             self.actor_opt.step()
             with torch.no_grad():
                 torch._foreach_lerp_(self._target_params, self._online, cfg.polyak)
-            out["actor_loss"] = actor_loss.item()
+            losses.append(actor_loss)
+        values = torch.stack([x.detach() for x in losses]).cpu().tolist()  # one device sync
+        names = ["critic_loss"] + (["cost_critic_loss"] if lagrangian else [])
+        names += ["actor_loss"] if actor_loss is not None else []
+        out = dict(zip(names, values))
         for name, value in out.items():
             if not np.isfinite(value):
                 raise TrainingDivergedError(
@@ -243,10 +257,15 @@ class Agent:
                 )
         return out
 
-    def _clip(self, *nets: torch.nn.Module) -> None:
-        if self.config.max_grad_norm is not None:
-            params = [p for n in nets for p in n.parameters()]
-            torch.nn.utils.clip_grad_norm_(params, self.config.max_grad_norm, foreach=True)
+    def _clip_critics(self) -> None:
+        max_norm = self.config.max_grad_norm
+        if max_norm is None:
+            return
+        if self.critics.fused:
+            self.critics.clip_groups(max_norm)
+            return
+        for group in self.critics.groups():
+            torch.nn.utils.clip_grad_norm_(group, max_norm, foreach=True)
 
     def mean_recent_cost(self) -> float | None:
         """J_C: mean cost of the recent finished episodes (None before the first one)."""
@@ -285,7 +304,10 @@ class Agent:
             self.recent_costs = deque(self.recent_costs, maxlen=config.cost_window)
         shape = ("cost_shape", "cost_margin", "cost_cap")
         reshaped = any(getattr(config, f) != getattr(self.config, f) for f in shape)
+        moved = any(getattr(config, f) != getattr(self.config, f) for f in _PLACEMENT)
         self.config = config
+        if moved:  # another device or critic layout: rebuild from the state, which fits both
+            self.__dict__.update(Agent.from_state_dict(self.state_dict()).__dict__)
         if reshaped and self.formula is not None:
             self.set_formula(self.formula)  # the stored costs follow the new shape
 
@@ -307,19 +329,22 @@ class Agent:
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self, include_buffer: bool = True) -> dict[str, Any]:
-        """Everything needed to continue training exactly (numpy/torch objects)."""
-        nets = {
-            name: getattr(self, name).state_dict()
-            for name in ("actor", "q1", "q2", "actor_target", "q1_target", "q2_target")
-        }
-        if self.qc is not None:
-            nets["qc"], nets["qc_target"] = self.qc.state_dict(), self.qc_target.state_dict()
+        """Everything needed to continue training exactly (numpy/torch objects).
+
+        The layout is the same whatever the device and critic layout (see cospec.rl.critics).
+        """
+        names = ("q1", "q2", "qc")
+        nets = {"actor": self.actor.state_dict(), "actor_target": self.actor_target.state_dict()}
+        for name, sd in zip(names, self.critics.member_states()):
+            nets[name] = sd
+        for name, sd in zip(names, self.critics_target.member_states()):
+            nets[f"{name}_target"] = sd
         opts = {
             "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
+            "critic_opt": self.critics.plain_optimizer_state(self.critic_opt.state_dict()),
         }
         return {
-            "format": "cospec.rl.agent/1",
+            "format": FORMAT,
             "algo": self.algo,
             "config": self.config.to_dict(),
             "signals": list(self.signals),
@@ -339,8 +364,7 @@ class Agent:
             },
             "recent_episodes": list(self.recent_episodes),
             "recent_costs": list(self.recent_costs),
-            "episode": copy.deepcopy(self.episode),
-            "epoch_stats": copy.deepcopy(self.epoch_stats),
+            "collector": copy.deepcopy(self.collector_state),
             "rng": {
                 "numpy": self.rng.bit_generator.state,
                 "torch_gen": self.torch_gen.get_state(),
@@ -352,10 +376,13 @@ class Agent:
         }
 
     @classmethod
-    def from_state_dict(cls, state: dict[str, Any]) -> Agent:
-        """Rebuild an agent saved with state_dict."""
-        if state.get("format") != "cospec.rl.agent/1":
-            raise ValueError("not a cospec agent checkpoint")
+    def from_state_dict(cls, state: dict[str, Any], device: str | None = None) -> Agent:
+        """Rebuild an agent saved with state_dict; `device` (auto, cpu, cuda[:i]) replaces the
+        saved config's device, so a checkpoint written on a GPU loads on a CPU and back."""
+        state = _upgrade(state)
+        config = TD3Config.from_dict(state["config"])
+        if device is not None:
+            config = config.replace(device=device)
         obs_dim, act_dim = state["dims"]
         agent = cls(
             obs_dim,
@@ -363,15 +390,20 @@ class Agent:
             state["act_low"],
             state["act_high"],
             tuple(state["signals"]),
-            TD3Config.from_dict(state["config"]),
+            config,
             algo=state["algo"],
             seed=state["seed"],
             case=state["case"],
         )
-        for name, sd in state["nets"].items():
-            getattr(agent, name).load_state_dict(sd)
-        for name, sd in state["optimizers"].items():
-            getattr(agent, name).load_state_dict(sd)
+        nets = state["nets"]
+        agent.actor.load_state_dict(nets["actor"])
+        agent.actor_target.load_state_dict(nets["actor_target"])
+        names = ("q1", "q2", "qc")[: 3 if agent.lagrangian else 2]
+        agent.critics.load_member_states([nets[n] for n in names])
+        agent.critics_target.load_member_states([nets[f"{n}_target"] for n in names])
+        agent.actor_opt.load_state_dict(state["optimizers"]["actor_opt"])
+        critic_opt = agent.critics.own_optimizer_state(state["optimizers"]["critic_opt"])
+        agent.critic_opt.load_state_dict(critic_opt)
         if agent.lagrange is not None:
             agent.lagrange.load_state_dict(state["lagrange"])
         c = state["counters"]
@@ -380,17 +412,16 @@ class Agent:
         window = agent.config.cost_window
         agent.recent_episodes = deque((tuple(e) for e in state["recent_episodes"]), maxlen=window)
         agent.recent_costs = deque(state["recent_costs"], maxlen=window)
-        agent.episode = state["episode"]
-        agent.epoch_stats = state["epoch_stats"]
+        agent.collector_state = copy.deepcopy(state["collector"])
         if state["buffer"] is not None:
             agent.buffer.load_state_dict(state["buffer"])
         else:  # transitions are gone, but keep counting so buffer slots stay consistent
             agent.buffer.added = int(state["buffer_added"])
             agent.buffer.pos = agent.buffer.added % agent.buffer.capacity
-            if agent.episode is not None:
-                agent.episode["no_buffer"] = True
+            for ep in (agent.collector_state or {}).get("episodes", []):
+                ep["no_buffer"] = True
         if state["formula"] is not None:
-            agent.formula = agent._parse(state["formula"])
+            agent.formula = agent.parse(state["formula"])
         rng = state["rng"]
         agent.rng.bit_generator.state = rng["numpy"]
         agent.torch_gen.set_state(rng["torch_gen"])
@@ -405,8 +436,26 @@ class Agent:
         return save_state(self.state_dict(include_buffer=include_buffer), path)
 
     @classmethod
-    def load(cls, path: str | Path) -> Agent:
-        """Read a checkpoint written by save."""
+    def load(cls, path: str | Path, device: str | None = None) -> Agent:
+        """Read a checkpoint written by save (on any device); `device` as in from_state_dict."""
         from cospec.rl.checkpoint import load_state
 
-        return cls.from_state_dict(load_state(path))
+        return cls.from_state_dict(load_state(path), device=device)
+
+
+def _upgrade(state: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint state in the current format; format 1 (before the collector split, one env)
+    is converted, anything else raises ValueError."""
+    fmt = state.get("format")
+    if fmt == FORMAT:
+        return state
+    if fmt != "cospec.rl.agent/1":
+        raise ValueError(f"not a cospec agent checkpoint (format {fmt!r}, expected {FORMAT!r})")
+    state = dict(state)
+    episode, stats = state.pop("episode"), state.pop("epoch_stats")
+    if episode is not None:
+        episode = dict(episode, stride=1)
+    state["collector"] = {"episodes": [] if episode is None else [episode], "epoch_stats": stats}
+    state["recent_episodes"] = [(int(s), int(n), 1) for s, n in state["recent_episodes"]]
+    state["format"] = FORMAT
+    return state

@@ -1,0 +1,281 @@
+"""The collector: steps the training env(s) for an agent, and keeps everything about collection.
+
+The split follows Stable-Baselines3: :class:`cospec.rl.td3.Agent` holds the networks, ``act``,
+the gradient update and its state (as SB3's ``TD3``), while a :class:`Collector` owns the envs,
+the episode live in each, the statistics of the current epoch, the metrics writer and the
+checkpoints (as SB3's ``OffPolicyAlgorithm``). The collector's own state (the live episodes and
+the epoch statistics) is saved in the agent's checkpoint as ``agent.collector_state``, so that a
+checkpoint resumes exactly: the live episodes are rebuilt by replaying their actions from their
+reset seeds.
+
+With ``num_envs`` N > 1 the envs step together: one batched actor call per step, then each env
+steps in turn and adds its transition, so an env's episode sits in the buffer with stride N.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cospec.rl.costs import formula_costs
+from cospec.rl.metrics import MetricsWriter
+from cospec.rl.td3 import Agent, TrainingDivergedError
+
+
+def _signal(info: dict[str, Any]) -> np.ndarray:
+    if "signal" not in info:
+        raise ValueError("the environment's info has no 'signal'; make it with cospec.envs.make")
+    return np.asarray(info["signal"], dtype=np.float64)
+
+
+def updates_due(total_steps: int, cfg: Any) -> int:
+    """Gradient updates a run owes after `total_steps` env steps: ``update_every`` x
+    ``updates_per_step`` per round, one round every ``update_every`` steps from
+    ``learning_starts`` on. A function of the step count only, so resuming keeps the schedule."""
+    ue = cfg.update_every
+    first = max(-(-cfg.learning_starts // ue), 1)
+    rounds = max(0, total_steps // ue - first + 1)
+    return int(math.floor(rounds * ue * cfg.updates_per_step + 1e-9))
+
+
+class Collector:
+    """Collects transitions for `agent` from `envs` (one per ``config.num_envs``) and trains it.
+
+    ``true_formula`` is only logged; with ``out_dir`` the collector writes metrics.csv and
+    TensorBoard events there, and ``checkpoint_every`` env steps a checkpoint.
+    """
+
+    def __init__(
+        self,
+        agent: Agent,
+        envs: list[Any],
+        true_formula: Any = None,
+        out_dir: str | Path | None = None,
+        checkpoint_path: str | Path | None = None,
+        checkpoint_every: int | None = None,
+    ) -> None:
+        self.agent = agent
+        self.envs = list(envs)
+        self.true_formula = agent.parse(true_formula)
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
+        self.checkpoint_every = checkpoint_every
+        saved = agent.collector_state or {}
+        self.epoch_stats: dict[str, Any] = saved.get("epoch_stats") or {}
+        self.episodes: list[dict[str, Any]] = []
+        self.obs = np.zeros((len(self.envs), agent.obs_dim), dtype=np.float32)
+        old = list(saved.get("episodes") or [])
+        for i, env in enumerate(self.envs):
+            self._resume_or_begin(i, env, old[i] if i < len(old) else None)
+
+    # ------------------------------------------------------------------ episodes
+    def _resume_or_begin(self, i: int, env: Any, ep: dict[str, Any] | None) -> None:
+        """Rebuild the saved episode `ep` on env i by replay (exact), or begin a new one."""
+        if ep is None or ep["stride"] != len(self.envs):  # num_envs changed: a fresh episode
+            self._begin(i, env)
+            return
+        obs, _ = env.reset(seed=ep["seed"])  # every episode starts from its own seed: replayable
+        for action in ep["actions"]:
+            obs, *_ = env.step(np.asarray(action, dtype=np.float32))
+        if not ep.get("no_buffer"):  # the stored costs may follow a new formula or shape
+            cost = self.agent.stored_cost(ep["start"], ep["length"], ep["stride"])
+            if cost is not None:
+                ep["cost"] = cost
+        self.obs[i] = obs
+        if i < len(self.episodes):
+            self.episodes[i] = ep
+        else:
+            self.episodes.append(ep)
+
+    def _begin(self, i: int, env: Any) -> None:
+        agent = self.agent
+        ep_seed = int(agent.rng.integers(0, 2**31 - 1))
+        obs, _ = env.reset(seed=ep_seed)
+        ep = {
+            "seed": ep_seed,
+            "start": agent.buffer.added + i,  # env i adds its transition i-th in every step
+            "stride": len(self.envs),
+            "length": 0,
+            "return": 0.0,
+            "cost": 0.0,
+            "env_cost": 0.0,
+            "actions": [],
+        }
+        self.obs[i] = obs
+        if i < len(self.episodes):
+            self.episodes[i] = ep
+        else:
+            self.episodes.append(ep)
+
+    def _episode_true_cost(self, ep: dict[str, Any]) -> float:
+        if self.true_formula is None or ep.get("no_buffer"):
+            return float("nan")
+        slots = self.agent.buffer.slots(ep["start"], ep["length"], ep["stride"])
+        if slots is None:
+            return float("nan")
+        return float(formula_costs(self.true_formula, self.agent.buffer.signal[slots]).sum())
+
+    # ------------------------------------------------------------------ statistics
+    def _stats(self) -> dict[str, Any]:
+        if not self.epoch_stats:
+            self.epoch_stats = {
+                "episodes": {k: [] for k in ("return", "length", "cost", "true_cost", "env_cost")},
+                "loss_sum": {},
+                "loss_n": {},
+                "steps": 0,
+            }
+        return self.epoch_stats
+
+    def _epoch_row(self, wall: float, rate: float) -> dict[str, Any]:
+        agent = self.agent
+        eps = self._stats()["episodes"]
+
+        def mean(xs: list[float]) -> Any:
+            xs = [x for x in xs if x == x]
+            return round(float(np.mean(xs)), 6) if xs else ""
+
+        jc = agent.mean_recent_cost()
+        row = {
+            "epoch": agent.total_steps // agent.config.steps_per_epoch,
+            "env_steps": agent.total_steps,
+            "episodes": agent.n_episodes,
+            "return": mean(eps["return"]),
+            "length": mean(eps["length"]),
+            "cost": mean(eps["cost"]),
+            "true_cost": mean(eps["true_cost"]),
+            "env_cost": mean(eps["env_cost"]),
+            "lambda": round(agent.lam, 8),
+            "jc": "" if jc is None else round(jc, 6),
+            "steps_per_s": round(rate, 2),
+            "wall_s": round(wall, 2),
+        }
+        st = self.epoch_stats
+        for key, total in st["loss_sum"].items():
+            row[key] = round(total / max(st["loss_n"][key], 1), 6)
+        self.epoch_stats = {}
+        return row
+
+    # ------------------------------------------------------------------ stepping
+    def step(self) -> None:
+        """One step of every env (one batched actor call), then the updates that fall due."""
+        agent = self.agent
+        cfg = agent.config
+        n = len(self.envs)
+        obs = self.obs.copy()
+        actions = agent.explore(obs)
+        results = [env.step(actions[i]) for i, env in enumerate(self.envs)]
+        signals = np.stack([_signal(r[4]) for r in results])
+        costs = agent.costs(signals) if agent.formula is not None else np.zeros(n, np.float32)
+        for i, (next_obs, reward, terminated, _, info) in enumerate(results):
+            c = float(costs[i])
+            next_obs = np.asarray(next_obs, dtype=np.float32)
+            agent.buffer.add(obs[i], actions[i], float(reward), next_obs, bool(terminated),
+                             signals[i], c)  # fmt: skip
+            ep = self.episodes[i]
+            ep["actions"].append(actions[i])
+            ep["length"] += 1
+            ep["return"] += float(reward)
+            ep["cost"] += c
+            ep["env_cost"] += float(info.get("env_cost", info.get("cost", 0.0)))
+            self.obs[i] = next_obs
+        before = agent.total_steps
+        agent.total_steps += n
+        for i, (_, _, terminated, truncated, _) in enumerate(results):
+            if terminated or truncated:
+                self._finish(i)
+        st = None
+        for _ in range(updates_due(agent.total_steps, cfg) - updates_due(before, cfg)):
+            losses = agent.update()
+            agent.update_multiplier()
+            st = st or self._stats()
+            for key, value in losses.items():
+                st["loss_sum"][key] = st["loss_sum"].get(key, 0.0) + value
+                st["loss_n"][key] = st["loss_n"].get(key, 0) + 1
+
+    def _finish(self, i: int) -> None:
+        ep = self.episodes[i]
+        st = self._stats()["episodes"]
+        st["return"].append(ep["return"])
+        st["length"].append(ep["length"])
+        st["cost"].append(ep["cost"])
+        st["env_cost"].append(ep["env_cost"])
+        st["true_cost"].append(self._episode_true_cost(ep))
+        self.agent.finish_episode(ep["start"], ep["length"], ep["stride"], ep["cost"])
+        self._begin(i, self.envs[i])
+
+    def run(self, steps: int, progress: bool = True) -> Agent:
+        """Collect at least `steps` env steps (whole steps of all envs) with updates; returns
+        the agent. Writes a metrics row per epoch and the checkpoints, and a checkpoint at the
+        end; a diverged loss raises TrainingDivergedError naming the last good checkpoint."""
+        agent, cfg = self.agent, self.agent.config
+        n = len(self.envs)
+        rounds = -(-int(steps) // n)
+        writer = MetricsWriter(self.out_dir)
+        from tqdm.auto import tqdm
+
+        bar = tqdm(
+            total=rounds * n,
+            disable=not progress,
+            unit="step",
+            dynamic_ncols=True,
+            desc=f"{agent.algo} {agent.case or ''}".strip(),
+        )
+        ckpt, every = self.checkpoint_path, self.checkpoint_every
+        saved_any = False
+        t0 = time.perf_counter()
+        t_epoch, steps_epoch = t0, 0
+        done = 0
+        try:
+            for r in range(rounds):
+                before = agent.total_steps
+                self.step()
+                done += n
+                steps_epoch += n
+                spe = cfg.steps_per_epoch
+                if agent.total_steps // spe > before // spe or r == rounds - 1:
+                    now = time.perf_counter()
+                    row = self._epoch_row(now - t0, steps_epoch / max(now - t_epoch, 1e-9))
+                    writer.write(row)
+                    t_epoch, steps_epoch = now, 0
+                    bar.set_postfix(
+                        ret=row["return"], cost=row["cost"], lam=f"{agent.lam:.3g}", refresh=False
+                    )
+                if ckpt is not None and every and done // every > (done - n) // every:
+                    self.save(ckpt)
+                    saved_any = True
+                if done // 100 > (done - n) // 100 or r == rounds - 1:
+                    bar.update(done - bar.n)
+        except TrainingDivergedError as exc:
+            where = (
+                f"last good checkpoint kept at {ckpt}"
+                if saved_any or (ckpt and ckpt.is_file())
+                else "no checkpoint was written"
+            )
+            raise TrainingDivergedError(f"training diverged: {exc}; {where}") from exc
+        finally:
+            bar.close()
+            writer.close()
+        self.store()
+        if ckpt is not None:
+            self.save(ckpt)
+        return agent
+
+    # ------------------------------------------------------------------ persistence
+    def state_dict(self) -> dict[str, Any]:
+        """The live episodes and the epoch statistics (plain Python objects)."""
+        import copy
+
+        return copy.deepcopy({"episodes": self.episodes, "epoch_stats": self.epoch_stats})
+
+    def store(self) -> None:
+        """Record the collector's state in the agent, where its checkpoints keep it."""
+        self.agent.collector_state = self.state_dict()
+
+    def save(self, path: str | Path, include_buffer: bool = True) -> Path:
+        """Checkpoint the agent together with the collector's state (atomically)."""
+        self.store()
+        return self.agent.save(path, include_buffer=include_buffer)

@@ -1,0 +1,38 @@
+"""Which torch device a run uses: ``auto``, ``cpu``, ``cuda`` or ``cuda:i``."""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+from cospec.errors import ConfigError
+
+_DEVICE = re.compile(r"^(auto|cpu|cuda(:\d+)?)$")
+
+
+def check_device(spec: str) -> None:
+    """ConfigError naming ``device`` unless `spec` is auto, cpu, cuda or cuda:i."""
+    if not isinstance(spec, str) or not _DEVICE.match(spec):
+        raise ConfigError(f"device must be auto, cpu, cuda or cuda:i, got {spec!r}")
+
+
+def resolve_device(spec: str) -> Any:
+    """The torch.device `spec` names; ``auto`` is the first GPU when one is visible, else the CPU.
+
+    A ``cuda`` device on a machine where torch sees none (or too few) raises ConfigError.
+    """
+    import torch
+
+    check_device(spec)
+    if spec == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(spec)
+    if device.type == "cuda":
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        index = device.index or 0
+        if index >= n:
+            raise ConfigError(
+                f"device {spec!r}: torch sees {n} CUDA device(s) on this machine"
+                + ("" if n else " (use device cpu or auto)")
+            )
+    return device
