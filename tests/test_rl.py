@@ -383,9 +383,14 @@ def test_cli_trains_resumes_and_reports(tmp_path, capsys):
         "1",
         "--no-progress",
     ]
-    assert main(common + ["--steps", "200"]) == 0
+    assert main(common + ["--steps", "200", "--device", "cpu"]) == 0
     assert Agent.load(out / "checkpoint.pt").total_steps == 200
-    assert main(common + ["--steps", "300", "--resume"]) == 0
+    assert json.loads((out / "train_config.json").read_text())["config"]["device"] == "cpu"
+    assert main(common + ["--steps", "300", "--resume", "--device", "auto"]) == 0
+    assert Agent.load(out / "checkpoint.pt").config.device == "auto"
+    capsys.readouterr()
+    assert main(common + ["--steps", "5", "--device", "gpu"]) == 2
+    assert "device must be auto, cpu, cuda or cuda:i, got 'gpu'" in capsys.readouterr().err
     summary = json.loads((out / "eval.json").read_text())
     assert summary["steps"] == 300 and summary["formula"] == "G(not(v_x > 3.2096))"
     assert "cost_true" in summary["eval"]
@@ -487,3 +492,17 @@ def test_fused_critics_update_matches_the_plain_one_on_the_same_batch():
     back = Agent.from_state_dict(sf | {"config": plain.config.to_dict()})
     assert not back.fused
     assert back.update() == pytest.approx(fused.update(), rel=1e-4)
+
+
+def test_a_trained_agent_changes_critic_layout_and_device_by_config():
+    plain, _ = _filled_pair()
+    plain.update()
+    before = plain.state_dict()
+    plain.apply_config(plain.config.replace(fused_critics="on", device="cpu"))
+    assert plain.fused and plain.config.fused_critics == "on"
+    after = plain.state_dict()
+    for name in before["nets"]:
+        for k, t in before["nets"][name].items():
+            assert torch.equal(after["nets"][name][k], t), f"{name}.{k}"
+    assert after["counters"] == before["counters"] and len(plain.buffer) == 200
+    assert set(plain.update()) == {"critic_loss", "cost_critic_loss", "actor_loss"}

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from cospec.cli.train_cmd import add_device_option
+
 KINDS = {"unconstrained": None, "true-stl": "true"}
 
 
@@ -23,6 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=None, help="evaluation rollouts")
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_device_option(p)
     p.set_defaults(func=baseline_command)
 
 
@@ -46,7 +49,9 @@ def baseline_command(args: argparse.Namespace) -> int:
         case,
         true if args.kind == "true-stl" else None,
         steps,
-        preset(args.preset, case),
+        preset(args.preset, case).replace(
+            **({} if args.device is None else {"device": args.device})
+        ),
         seed=args.seed,
         out_dir=out / "train",
         true_formula=true,

@@ -6,6 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
+from cospec.cli.train_cmd import add_device_option
 from cospec.errors import ConfigError
 
 LABELERS = ("oracle", "terminal", "folder", "web")
@@ -54,6 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--initial-traces", default=None,
                    help="a labelled trace set (.npz) to start from instead of generated traces")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_device_option(p)
     p.set_defaults(func=run_command)
 
 
@@ -75,6 +77,8 @@ def run_command(args: argparse.Namespace) -> int:
         settings = LoopSettings.from_dict(_stored(out))
         if args.labeler:
             settings.labeler = args.labeler  # who labels may change between sessions
+        if args.device:
+            settings.rl_overrides["device"] = args.device  # and the machine it runs on
         labeler = build_labeler(args, settings)
         summary = run(settings, out, resume=True, labeler=labeler, progress=not args.quiet)
     else:
@@ -98,6 +102,7 @@ def run_command(args: argparse.Namespace) -> int:
             eval_episodes=args.eval_episodes,
             initial_traces=args.initial_traces,
             animate_every=args.animate_every,
+            rl_overrides={"device": args.device} if args.device else None,
         )
         out = (
             args.out

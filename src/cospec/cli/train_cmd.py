@@ -36,6 +36,7 @@ def register(subparsers: Any) -> None:
         help="override one TD3Config field (repeat), e.g. --set cost_limit=5",
     )
     p.add_argument("--seed", type=int, default=0)
+    add_device_option(p)
     p.add_argument("--checkpoint-every", type=int, default=10_000, metavar="N")
     p.add_argument(
         "--resume",
@@ -45,6 +46,17 @@ def register(subparsers: Any) -> None:
     p.add_argument("--eval-episodes", type=int, default=5, help="rollouts after training (0: none)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+
+def add_device_option(p: Any) -> None:
+    """The ``--device`` option of the commands that train (TD3Config.device)."""
+    p.add_argument(
+        "--device",
+        default=None,
+        metavar="DEVICE",
+        help="torch device for the networks: auto (the GPU when one is visible), cpu, cuda or "
+        "cuda:i (default: the preset's, auto)",
+    )
 
 
 def parse_set(items: list[str], fields: dict[str, Any]) -> dict[str, Any]:
@@ -79,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = preset(args.preset, case)
     fields = {f.name: f for f in dataclasses.fields(cfg)}
     cfg = cfg.replace(**parse_set(args.set, fields))
+    if args.device is not None:
+        cfg = cfg.replace(device=args.device)
     true = case.true_formula()
     formula = None
     if args.algo == "td3lag":
@@ -94,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     agent = None
     remaining = steps
     if args.resume:
-        agent = Agent.load(out / CHECKPOINT_NAME)
+        agent = Agent.load(out / CHECKPOINT_NAME, device=args.device)
         if agent.algo != args.algo:
             raise ConfigError(f"--algo {args.algo} but the checkpoint is {agent.algo}")
         remaining = steps - agent.total_steps

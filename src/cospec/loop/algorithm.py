@@ -157,14 +157,17 @@ class Run:
         from cospec.rl.train import CHECKPOINT_NAME
 
         agent_path = out / "agent.pt"
+        device = self.rl_config.device  # this session's machine, whatever the checkpoint's
         if agent_path.exists():
-            return Agent.load(agent_path)
-        base = Agent.load(base_agent_path) if base_agent_path is not None else None
+            return Agent.load(agent_path, device=device)
+        base = Agent.load(base_agent_path, device=device) if base_agent_path is not None else None
         target = (base.total_steps if base is not None else 0) + steps_from_base
         ckpt = out / "train" / CHECKPOINT_NAME
         agent = base
         if ckpt.exists():
-            agent = Agent.load(ckpt)  # an interrupted training: continue where it stopped
+            agent = Agent.load(
+                ckpt, device=device
+            )  # an interrupted training: continue where it stopped
         done = agent.total_steps if agent is not None else 0
         remaining = max(0, target - done)
         agent = train(
@@ -409,6 +412,8 @@ def run(
         stored = LoopSettings.from_dict(read_json(rd.settings))
         if settings is not None and settings.labeler != stored.labeler:
             stored.labeler = settings.labeler  # who labels may change between sessions
+        if settings is not None and "device" in settings.rl_overrides:  # and on which machine
+            stored.rl_overrides = {**stored.rl_overrides, "device": settings.rl_overrides["device"]}
         settings = stored
     elif settings is None:
         raise ConfigError("settings are required for a new run")
@@ -447,7 +452,7 @@ def _run(r: Run, settings: LoopSettings, rd: RunDir, log) -> dict[str, Any]:
 
     k = last["iteration"]
     learned = FitResult.load(rd.iteration(k) / "fit.json").formula
-    ours = Agent.load(rd.iteration(k) / "agent.pt")
+    ours = Agent.load(rd.iteration(k) / "agent.pt", device=r.rl_config.device)
     evals = {"ours": r.final_evaluation("ours", ours, learned)}
     for kind, agent in r.baselines(int(ours.total_steps)).items():
         evals[f"baseline_{kind}"] = r.final_evaluation(f"baseline_{kind}", agent, learned)
