@@ -9,7 +9,8 @@ which every step also does an update, each figure with the CPU or card that prod
    one batched ensemble (``fused_critics``), on the same minibatches, interleaved.
 2. cospec beside OmniSafe on the CPU, side by side (``--sequential``: one after the other), one
    env each: the ratio is the target of issue 11 (>= 2x).
-3. cospec on each ``--device`` with ``num_envs`` N = each of ``--envs``.
+3. cospec alone on ``--device`` with ``num_envs`` N = each of ``--envs``, one run after the
+   other (with ``--device cuda`` the CPU figure is part 2's).
 
 OmniSafe runs where its virtualenv is installed (``--omnisafe-python``, default
 .venv-omnisafe/bin/python; ``--install-omnisafe`` creates it: ``pip install
@@ -17,7 +18,7 @@ safety-gymnasium==1.0.0 omnisafe==0.5.0``, as a plain ``pip install omnisafe==0.
 to safety-gymnasium 0.4.1). Sized to finish in under 5 minutes with the defaults.
 
     .venv/bin/python benchmarks/train_throughput.py [--device auto|cpu|cuda[:i]] [--envs 1,2,4]
-        [--steps 3000] [--start 1000] [--threads 1] [--sequential]
+        [--steps 2500] [--start 1000] [--threads 1] [--sequential]
 """
 
 from __future__ import annotations
@@ -260,7 +261,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:i (default auto)")
     ap.add_argument("--envs", default="1,2,4", help="num_envs values to run on --device")
-    ap.add_argument("--steps", type=int, default=3000, help="env steps per run")
+    ap.add_argument("--steps", type=int, default=2500, help="env steps per run")
     ap.add_argument("--start", type=int, default=1000, help="random steps before learning")
     ap.add_argument("--epoch", type=int, default=500, help="steps per epoch (timing window)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads for each run")
@@ -338,13 +339,10 @@ def main() -> None:
             flush=True,
         )
 
-    print(f"3. cospec on {', '.join(devices)} with num_envs N", flush=True)
-    for dev in devices:
+    print(f"3. cospec alone on {device} with num_envs N", flush=True)
+    for dev in [device]:
         for n in (int(x) for x in args.envs.split(",") if x.strip()):
-            if dev == "cpu" and n == 1:
-                r = results["cospec TD3Lag"]  # measured above
-            else:
-                r = run_cospec(args.steps, args.start, args.epoch, args.threads, dev, n)
+            r = run_cospec(args.steps, args.start, args.epoch, args.threads, dev, n)  # alone
             print(
                 f"  {dev:7s} N={n}  {r['steps_per_s']:7.1f} steps/s while learning "
                 f"(wall {r['wall_s']:.0f} s, ensemble critics {'on' if r['fused'] else 'off'})"

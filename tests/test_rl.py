@@ -162,7 +162,7 @@ def test_set_formula_recomputes_exactly_the_right_costs():
 
 def test_plain_td3_has_no_cost_and_rejects_a_formula():
     agent = train(Cheetah(max_steps=100), None, 150, tiny(), progress=False)
-    assert agent.algo == "td3" and agent.critics(*_batch(agent)).shape[0] == 2 and agent.lam == 0.0
+    assert agent.algo == "td3" and len(agent.critics(*_batch(agent))) == 2 and agent.lam == 0.0
     assert agent.buffer.cost[: len(agent.buffer)].sum() == 0.0
     with pytest.raises(ConfigError, match="td3lag"):
         agent.set_formula(formula("G(not(v > 0.0))"))

@@ -28,9 +28,9 @@ class PlainCritics(nn.Module):
         super().__init__()
         self.members = nn.ModuleList(members)
 
-    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """Values of every member, shape (members, batch)."""
-        return torch.stack([m(obs, act) for m in self.members])
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Values of every member, one (batch,) tensor each (not stacked: no copy)."""
+        return tuple(m(obs, act) for m in self.members)
 
     def some(self, obs: torch.Tensor, act: torch.Tensor, which: tuple[int, ...]) -> list:
         """Values of the members `which` only (the others are not computed)."""
@@ -82,7 +82,7 @@ class EnsembleCritics(nn.Module):
         self._keys = [k for k, _ in members[0].named_parameters()]
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """Values of every member, shape (members, batch)."""
+        """Values of every member, shape (members, batch): row i is member i's."""
         x = torch.cat([obs, act], dim=-1).expand(self.n, -1, -1)
         act_fn = _ACT[self.activation]
         last = len(self.weights) - 1
