@@ -506,3 +506,12 @@ def test_a_trained_agent_changes_critic_layout_and_device_by_config():
             assert torch.equal(after["nets"][name][k], t), f"{name}.{k}"
     assert after["counters"] == before["counters"] and len(plain.buffer) == 200
     assert set(plain.update()) == {"critic_loss", "cost_critic_loss", "actor_loss"}
+
+
+def test_a_case_trains_with_several_envs_in_whole_steps():
+    agent = train("halfcheetah_velocity", "G(not(v_x > 1.0))", 21, tiny(num_envs=2), progress=False)
+    assert agent.total_steps == 22 and len(agent.buffer) == 22  # 11 steps of both envs
+    eps = agent.collector_state["episodes"]
+    assert [(e["start"], e["stride"], e["length"]) for e in eps] == [(0, 2, 11), (1, 2, 11)]
+    assert eps[0]["seed"] != eps[1]["seed"]
+    np.testing.assert_array_equal(agent.buffer.act[0:22:2], np.stack(eps[0]["actions"]))
