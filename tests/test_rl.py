@@ -515,3 +515,17 @@ def test_a_case_trains_with_several_envs_in_whole_steps():
     assert [(e["start"], e["stride"], e["length"]) for e in eps] == [(0, 2, 11), (1, 2, 11)]
     assert eps[0]["seed"] != eps[1]["seed"]
     np.testing.assert_array_equal(agent.buffer.act[0:22:2], np.stack(eps[0]["actions"]))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_a_gpu_checkpoint_loads_on_the_cpu_and_back(tmp_path):
+    gpu = train(Cheetah(max_steps=100), "G(not(v > 0.2))", 150, tiny(device="cuda"), progress=False)
+    assert gpu.device.type == "cuda" and gpu.fused  # auto: the ensemble on a GPU
+    cpu = Agent.load(gpu.save(tmp_path / "gpu.pt"), device="cpu")
+    assert cpu.device.type == "cpu" and not cpu.fused
+    for name, sd in gpu.state_dict()["nets"].items():
+        for k, t in sd.items():
+            assert torch.equal(cpu.state_dict()["nets"][name][k], t.cpu()), f"{name}.{k}"
+    back = Agent.load(cpu.save(tmp_path / "cpu.pt"), device="cuda")
+    assert back.device.type == "cuda"
+    assert back.update().keys() == cpu.update().keys()

@@ -38,7 +38,10 @@ def _adam(params: list[torch.nn.Parameter], lr: float) -> torch.optim.Adam:
 class Agent:
     """A TD3 ("td3") or TD3-Lagrangian ("td3lag") agent whose cost comes from an STL formula.
 
-    `total_steps` counts the environment steps it has been trained on over its whole life.
+    It holds the networks (on ``config.device``), the optimisers, the multiplier, the replay
+    buffer, the counters and the random generators, and acts and updates; the envs and the live
+    episodes belong to a cospec.rl.collector.Collector. `total_steps` counts the environment
+    steps it has been trained on over its whole life.
     """
 
     def __init__(
