@@ -14,7 +14,7 @@ import warnings
 
 from cospec.errors import CospecError
 
-COMMAND_MODULES = ("stl", "fit", "train", "run", "baseline", "report", "label", "demo")
+COMMAND_MODULES = ("stl", "fit", "train", "run", "sweep", "baseline", "report", "label", "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -19,25 +19,16 @@ def add_labeler_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--token", default=None, help="web labeler: access token (beyond loopback)")
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "run",
-        help="learn a safe policy and the specification's parameters together",
-        description="Run Algorithm 1 of the paper on a case: fit the pSTL template to the "
-        "labelled traces, train TD3-Lagrangian under it, label its rollouts, repeat until "
-        "alpha >= delta; then train the two baselines and write summary.json and a report.",
-    )
-    p.add_argument("case", nargs="?", help="circle, goal, halfcheetah_velocity, or a case .yaml")
+def add_run_options(p: argparse.ArgumentParser) -> None:
+    """The options that shape a run; ``cospec sweep`` passes the same ones to each of its runs."""
     p.add_argument("--preset", choices=("quick", "standard", "paper"), default="quick",
                    help="quick: CPU minutes; standard: CPU budgets of <= ~45 min per training; "
                         "paper: the paper's hyper-parameters")  # fmt: skip
-    p.add_argument("--seed", type=int, default=0)
     add_labeler_options(p)
-    p.add_argument("--out", type=Path, default=None, help="run directory (default runs/CASE-...)")
-    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
-                   help="continue the run in DIR from its last completed step")  # fmt: skip
     p.add_argument("--baselines", action=argparse.BooleanOptionalAction, default=True,
                    help="also train baseline 1 (TD3) and baseline 2 (TD3Lag, true STL)")  # fmt: skip
+    p.add_argument("--baseline-steps", type=int, default=None, metavar="N",
+                   help="env steps of each baseline (default: as many as ours' final policy)")  # fmt: skip
     p.add_argument("--warm-start", action=argparse.BooleanOptionalAction, default=True,
                    help="carry networks and relabelled replay buffer across iterations "
                    "(--no-warm-start retrains from scratch each iteration, as the paper)")  # fmt: skip
@@ -49,12 +40,69 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rollouts", type=int, default=None, help="rollouts labelled per iteration")
     p.add_argument("--eval-episodes", type=int, default=None,
                    help="final rollouts per method for return, cost and safe fraction")  # fmt: skip
+    p.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
+                   help="env steps between training checkpoints (default 10000)")  # fmt: skip
     p.add_argument("--animate", type=int, default=None, metavar="N", dest="animate_every",
                    help="render every N-th step of each rollout into a GIF for the labelling page")  # fmt: skip
     p.add_argument("--initial-traces", default=None,
                    help="a labelled trace set (.npz) to start from instead of generated traces")  # fmt: skip
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", dest="rl_set",
+                   help="override one TD3Config field of the preset (repeat), "
+                   "e.g. --set hidden_sizes=(64,64) --set torch_threads=1")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run",
+        help="learn a safe policy and the specification's parameters together",
+        description="Run Algorithm 1 of the paper on a case: fit the pSTL template to the "
+        "labelled traces, train TD3-Lagrangian under it, label its rollouts, repeat until "
+        "alpha >= delta; then train the two baselines and write summary.json and a report.",
+    )
+    p.add_argument("case", nargs="?", help="circle, goal, halfcheetah_velocity, or a case .yaml")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None, help="run directory (default runs/CASE-...)")
+    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                   help="continue the run in DIR from its last completed step")  # fmt: skip
+    add_run_options(p)
     p.set_defaults(func=run_command)
+
+
+def settings_from_args(args: argparse.Namespace, case_ref: str, seed: int):
+    """The LoopSettings that the run options in ``args`` ask for, for one case and seed."""
+    import dataclasses
+
+    from cospec.cli.train_cmd import parse_set
+    from cospec.envs import get_case
+    from cospec.loop import settings_for
+    from cospec.rl import TD3Config
+
+    case = get_case(case_ref)
+    fields = {f.name: f for f in dataclasses.fields(TD3Config)}
+    overrides = parse_set(args.rl_set, fields)
+    settings = settings_for(
+        case,
+        args.preset,
+        case_ref=case_ref,
+        seed=seed,
+        labeler=args.labeler,
+        baselines=args.baselines,
+        baseline_steps=args.baseline_steps,
+        warm_start=args.warm_start,
+        max_iterations=args.max_iterations,
+        first_steps=args.first_steps,
+        later_steps=args.later_steps,
+        rollouts=args.rollouts,
+        eval_episodes=args.eval_episodes,
+        checkpoint_every=args.checkpoint_every,
+        initial_traces=args.initial_traces,
+        animate_every=args.animate_every,
+    )
+    if overrides:
+        settings.rl_overrides = {**settings.rl_overrides, **overrides}
+        settings.rl_config()  # a bad value fails here, naming the field
+    return settings
 
 
 def build_labeler(args: argparse.Namespace, settings):
@@ -68,7 +116,7 @@ def build_labeler(args: argparse.Namespace, settings):
 
 def run_command(args: argparse.Namespace) -> int:
     from cospec.envs import get_case
-    from cospec.loop import LoopSettings, run, settings_for
+    from cospec.loop import LoopSettings, run
 
     if args.resume is not None:
         out = args.resume
@@ -83,22 +131,7 @@ def run_command(args: argparse.Namespace) -> int:
                 "give a CASE (circle, goal, halfcheetah_velocity or a .yaml), or --resume DIR"
             )
         case = get_case(args.case)
-        settings = settings_for(
-            case,
-            args.preset,
-            case_ref=args.case,
-            seed=args.seed,
-            labeler=args.labeler,
-            baselines=args.baselines,
-            warm_start=args.warm_start,
-            max_iterations=args.max_iterations,
-            first_steps=args.first_steps,
-            later_steps=args.later_steps,
-            rollouts=args.rollouts,
-            eval_episodes=args.eval_episodes,
-            initial_traces=args.initial_traces,
-            animate_every=args.animate_every,
-        )
+        settings = settings_from_args(args, args.case, args.seed)
         out = (
             args.out
             or Path("runs")

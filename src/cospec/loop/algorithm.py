@@ -23,7 +23,6 @@ from cospec.traces import TraceSet
 FIT_SEED = 1_000
 ROLLOUT_SEED = 2_000_003
 FINAL_SEED = 3_000_017
-CHECKPOINT_EVERY = 10_000
 
 
 def _fmt_time(seconds: float) -> str:
@@ -50,22 +49,13 @@ class Run:
         log: Callable[[str], None] = print,
     ):
         from cospec.envs import get_case
-        from cospec.rl import preset
 
         self.settings = settings
         self.rd = RunDir(out_dir)
         self.case = get_case(settings.case)
         self.template = self.case.template_formula()
         self.true_formula = self.case.true_formula() if self.case.has_truth else None
-        cfg = preset(settings.preset, self.case)
-        if settings.rl_overrides:
-            import dataclasses
-
-            try:
-                cfg = dataclasses.replace(cfg, **settings.rl_overrides)
-            except TypeError as exc:
-                raise ConfigError(f"rl_overrides: {exc}") from None
-        self.rl_config = cfg
+        self.rl_config = settings.rl_config()
         self.progress = progress
         self.log = log
         self._labeler = labeler
@@ -165,6 +155,9 @@ class Run:
         agent = base
         if ckpt.exists():
             agent = Agent.load(ckpt)  # an interrupted training: continue where it stopped
+            self.log(
+                f"continuing {out.relative_to(self.rd.root)} from its checkpoint at {agent.total_steps:,} steps"
+            )
         done = agent.total_steps if agent is not None else 0
         remaining = max(0, target - done)
         agent = train(
@@ -177,7 +170,7 @@ class Run:
             out_dir=out / "train",
             true_formula=self.true_formula,
             progress=self.progress,
-            checkpoint_every=CHECKPOINT_EVERY,
+            checkpoint_every=self.settings.checkpoint_every,
         )
         agent.save(agent_path)
         return agent
@@ -449,7 +442,8 @@ def _run(r: Run, settings: LoopSettings, rd: RunDir, log) -> dict[str, Any]:
     learned = FitResult.load(rd.iteration(k) / "fit.json").formula
     ours = Agent.load(rd.iteration(k) / "agent.pt")
     evals = {"ours": r.final_evaluation("ours", ours, learned)}
-    for kind, agent in r.baselines(int(ours.total_steps)).items():
+    budget = settings.baseline_steps or int(ours.total_steps)
+    for kind, agent in r.baselines(budget).items():
         evals[f"baseline_{kind}"] = r.final_evaluation(f"baseline_{kind}", agent, learned)
     mcr = r.held_out_mcr(learned)
     summary = build_summary(r, records, evals, mcr, converged, reason, dataset)

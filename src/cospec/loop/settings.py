@@ -29,6 +29,10 @@ class LoopSettings:
     baselines: bool = True  # also train baseline 1 (TD3) and baseline 2 (TD3Lag, true STL)
     first_steps: int = 50_000  # env steps of iteration 1 (of every iteration without warm start)
     later_steps: int = 20_000  # env steps of iterations 2, 3, ... with warm start
+    baseline_steps: int | None = (
+        None  # env steps of each baseline; None: as many as ours' final policy
+    )
+    checkpoint_every: int = 10_000  # env steps between training checkpoints (what a crash can cost)
     rollouts: int = 50  # n_R: rollouts labelled per iteration
     delta: float = 0.9  # stop once the safe fraction alpha of the rollouts reaches this
     n_initial_safe: int = 10  # safe traces in the initial data set
@@ -61,6 +65,16 @@ class LoopSettings:
             raise ConfigError(
                 f"later_steps must be a non-negative integer, got {self.later_steps!r}"
             )
+        if self.baseline_steps is not None and (
+            not isinstance(self.baseline_steps, int) or self.baseline_steps < 1
+        ):
+            raise ConfigError(
+                f"baseline_steps must be a positive integer or None, got {self.baseline_steps!r}"
+            )
+        if not isinstance(self.checkpoint_every, int) or self.checkpoint_every < 1:
+            raise ConfigError(
+                f"checkpoint_every must be a positive integer, got {self.checkpoint_every!r}"
+            )
         if not 0.0 < self.delta <= 1.0:
             raise ConfigError(f"delta must be in (0, 1], got {self.delta!r}")
         if self.fit_method not in FIT_METHODS:
@@ -77,6 +91,18 @@ class LoopSettings:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+    def rl_config(self) -> Any:
+        """The TD3Config this run trains with: the case's preset with ``rl_overrides``."""
+        from cospec.rl import preset
+
+        cfg = preset(self.preset, self.case)
+        if self.rl_overrides:
+            try:
+                cfg = dataclasses.replace(cfg, **self.rl_overrides)
+            except TypeError as exc:
+                raise ConfigError(f"rl_overrides: {exc}") from None
+        return cfg
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LoopSettings:
