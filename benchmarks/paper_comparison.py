@@ -1,9 +1,10 @@
 """Our runs side by side with the paper's tables: writes benchmarks/paper_comparison.md.
 
-    .venv/bin/python benchmarks/paper_comparison.py RUN_DIR [RUN_DIR ...] [--out FILE]
+    .venv/bin/python benchmarks/paper_comparison.py DIR [DIR ...] [--out FILE]
 
-Each RUN_DIR is a finished `cospec run` directory (any case, preset, seed, with or without warm
-start). Runs of one case and warm-start setting are averaged. The paper's figures are those of
+Each DIR is a finished `cospec run` directory (any case, preset, seed, with or without warm
+start) or a `cospec sweep` directory, which stands for its finished runs. Runs of one case,
+preset and warm-start setting are averaged. The paper's figures are those of
 its tables (three seeds, 1e6 / 1.5e6 / 1e6 training steps per outer iteration, 20 initial traces
 plus 50 labels per iteration).
 """
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from cospec.fileio import atomic_write, read_json
+from cospec.report import expand_runs
 
 # The paper's numbers: "Metrics from the conclusion of training", iterations to converge, MCR.
 PAPER = {
@@ -54,7 +56,10 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("paper_comparison.md"))
     args = ap.parse_args()
     groups = defaultdict(list)
-    for run in args.runs:
+    runs = expand_runs(args.runs)
+    if not runs:
+        ap.error("no finished run in " + ", ".join(map(str, args.runs)))
+    for run in runs:
         s = read_json(run / "summary.json")
         groups[(s["case"], s["warm_start"], s["preset"])].append(s)
     lines = [

@@ -42,6 +42,9 @@ def aggregate_runs(run_dirs: list[Path]) -> dict[str, Any]:
         out[key] = _stats([s.get(key) for s in sums])
     err = [s["parameter_error"]["mean_abs"] if s.get("parameter_error") else None for s in sums]
     out["parameter_error_mean_abs"] = _stats(err)
+    names = sorted({name for s in sums for name in s.get("learned_params", {})})
+    out["learned_params"] = {n: _stats([s["learned_params"].get(n) for s in sums]) for n in names}
+    out["true_params"] = sums[0].get("true_params") if sums else None
     out["methods"] = {}
     for m in METHOD_LABELS:
         present = [s["methods"][m] for s in sums if m in s["methods"]]
@@ -69,6 +72,11 @@ def aggregate_markdown(agg: dict[str, Any]) -> str:
     rows = [[label, _fmt(agg[key])] for key, label in HEADLINE]
     rows.append(["parameter error (mean abs)", _fmt(agg["parameter_error_mean_abs"], 4)])
     lines += [table(["quantity", "mean ± std"], rows), ""]
+    if agg.get("learned_params"):
+        true = agg.get("true_params") or {}
+        rows = [[name, _fmt(stat, 4), "n/a" if true.get(name) is None else f"{true[name]:.4f}"]
+                for name, stat in agg["learned_params"].items()]  # fmt: skip
+        lines += [table(["parameter", "learned (mean ± std)", "true"], rows), ""]
     rows = []
     for m, label in METHOD_LABELS.items():
         if m in agg["methods"]:
