@@ -194,3 +194,33 @@ def test_a_killed_worker_is_retried_from_its_checkpoint(tiny_case, single_runs, 
     log = SweepDir(out).log("tiny_cheetah-s1").read_text()
     assert "attempt 2" in log
     assert "continuing iter_001 from its checkpoint at" in log  # not retrained from step 0
+
+
+def test_run_options_become_the_settings_of_each_run(tiny_case):
+    from cospec.cli import build_parser
+    from cospec.cli.run_cmd import settings_from_args
+
+    argv = ["sweep", str(tiny_case), "--baseline-steps", "700", "--set", "hidden_sizes=(16,16)",
+            "--set", "torch_threads=2", "--checkpoint-every", "300", "--no-warm-start"]  # fmt: skip
+    args = build_parser().parse_args(argv)
+    s = settings_from_args(args, str(tiny_case), seed=4)
+    assert (s.seed, s.baseline_steps, s.checkpoint_every, s.warm_start) == (4, 700, 300, False)
+    assert s.first_steps == 1500  # the case's own quick values stay where no option is given
+    cfg = s.rl_config()
+    assert cfg.hidden_sizes == (16, 16) and cfg.batch_size == 64
+    assert run_resources(cfg)["num_cpus"] == 3.0  # two torch threads + one for the env
+
+
+@pytest.mark.slow
+def test_a_failing_run_is_named_and_not_retried(tmp_path, capsys):
+    # every initial trace safe: the run stops at once with "nothing to learn" (a ConfigError)
+    case = tmp_path / "all_safe.yaml"
+    case.write_text(TINY_CHEETAH.replace("name: tiny_cheetah", "name: all_safe")
+                    .replace("n_initial_unsafe: 3", "n_initial_unsafe: 0"))  # fmt: skip
+    out = tmp_path / "sweep"
+    assert main(["sweep", str(case), "--seeds", "0", "--out", str(out), *SWEEP_ARGS]) == 2
+    err = capsys.readouterr().err
+    assert "1 run(s) failed (all_safe-s0)" in err and "logs" in err
+    status = SweepDir(out).read_status("all_safe-s0")
+    assert status["state"] == "failed" and status["attempt"] == 1  # an error of the run: no retry
+    assert "nothing to learn" in SweepDir(out).log("all_safe-s0").read_text()
