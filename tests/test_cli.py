@@ -16,7 +16,7 @@ def test_help_lists_every_command(capsys):
         main(["--help"])
     assert info.value.code == 0
     out = capsys.readouterr().out
-    for name in ("stl", "fit", "train", "run", "baseline", "report", "label", "demo"):
+    for name in ("stl", "fit", "train", "run", "sweep", "baseline", "report", "label", "demo"):
         assert name in out
 
 
@@ -58,6 +58,8 @@ def test_stl_eval_on_the_paper_traces(capsys):
         (["run", "nonexistent"], "unknown case 'nonexistent'; known cases: circle"),
         (["run"], "give a CASE"),
         (["run", "circle", "--resume", "{tmp}"], "holds no run"),
+        (["run", "circle", "--set", "nosuch=1"], "unknown field 'nosuch'"),
+        (["run", "circle", "--checkpoint-every", "0"], "checkpoint_every"),
     ],
 )  # fmt: skip
 def test_bad_input_gets_one_clear_line(tmp_path, capsys, argv, message):

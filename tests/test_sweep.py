@@ -18,7 +18,7 @@ from cospec.sweep.layout import SweepDir
 from cospec.sweep.progress import format_table, run_row
 
 # Half cheetah with 200-step episodes, 32x32 networks, learning from step 300: two outer
-# iterations (1500 + 500 steps) and two 2000-step baselines, about 20 s per run here.
+# iterations (1200 + 400 steps) and two 1600-step baselines, about 20 s per run here.
 TINY_CHEETAH = """\
 name: tiny_cheetah
 env_id: SafetyHalfCheetahVelocity-v1
@@ -37,7 +37,7 @@ presets:
   quick:
     rl: {hidden_sizes: [32, 32], batch_size: 64, start_steps: 300, learning_starts: 300,
          torch_threads: 1, steps_per_epoch: 200}
-    loop: {first_steps: 1500, later_steps: 500, max_iterations: 2, n_initial_safe: 3,
+    loop: {first_steps: 1200, later_steps: 400, max_iterations: 2, n_initial_safe: 3,
            n_initial_unsafe: 3, eval_episodes: 2, checkpoint_every: 400}
 """
 SEEDS = (0, 1)
@@ -128,7 +128,7 @@ def test_sweep_gives_the_summaries_of_single_runs(tiny_case, single_runs, tmp_pa
     assert all(s["attempt"] == 1 and s["state"] == "done" for s in st)
     rows = [run_row(sd, f"tiny_cheetah-s{seed}") for seed in SEEDS]
     assert [r["state"] for r in rows] == ["done", "done"]
-    assert rows[0]["env_steps"] == 2_000 + 2 * 2_000  # ours' two iterations, then two baselines
+    assert rows[0]["env_steps"] == 1_600 + 2 * 1_600  # ours' two iterations, then two baselines
     table = format_table(rows)
     assert table.splitlines()[0].split() == ["run", "state", "iteration", "alpha", "env", "steps",
                                              "elapsed"]  # fmt: skip
@@ -143,7 +143,7 @@ def test_sweep_gives_the_summaries_of_single_runs(tiny_case, single_runs, tmp_pa
     # ... and other settings for the same directory are refused, naming what differs
     assert main(["sweep", str(tiny_case), "--seeds", "0", "--out", str(out),
                  "--first-steps", "999", *SWEEP_ARGS]) == 2  # fmt: skip
-    assert "first_steps=1500 (this sweep: 999)" in capsys.readouterr().err
+    assert "first_steps=1200 (this sweep: 999)" in capsys.readouterr().err
 
     # the report over seeds
     assert main(["report", str(out)]) == 0
@@ -205,7 +205,7 @@ def test_run_options_become_the_settings_of_each_run(tiny_case):
     args = build_parser().parse_args(argv)
     s = settings_from_args(args, str(tiny_case), seed=4)
     assert (s.seed, s.baseline_steps, s.checkpoint_every, s.warm_start) == (4, 700, 300, False)
-    assert s.first_steps == 1500  # the case's own quick values stay where no option is given
+    assert s.first_steps == 1200  # the case's own quick values stay where no option is given
     cfg = s.rl_config()
     assert cfg.hidden_sizes == (16, 16) and cfg.batch_size == 64
     assert run_resources(cfg)["num_cpus"] == 3.0  # two torch threads + one for the env
@@ -224,3 +224,29 @@ def test_a_failing_run_is_named_and_not_retried(tmp_path, capsys):
     status = SweepDir(out).read_status("all_safe-s0")
     assert status["state"] == "failed" and status["attempt"] == 1  # an error of the run: no retry
     assert "nothing to learn" in SweepDir(out).log("all_safe-s0").read_text()
+
+
+def test_live_table_redraws_in_place_on_a_terminal():
+    import io
+
+    from cospec.sweep.progress import LiveTable
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    row = {"run": "circle-s0", "state": "running: loop", "iteration": 1, "alpha": None,
+           "env_steps": 1500, "elapsed": 75.0}  # fmt: skip
+    term = Terminal()
+    table = LiveTable(term)
+    table.show([row])
+    table.show([{**row, "iteration": 2, "alpha": 0.5}])
+    first, second = term.getvalue().split("\x1b[2F\x1b[J")  # up over header + one row, clear
+    assert "circle-s0  running: loop  1          -      1,500      1m15s" in first
+    assert "0.50" in second and "\x1b" not in second
+    log = io.StringIO()  # not a terminal: printed again only when something but time changes
+    table = LiveTable(log)
+    table.show([row])
+    table.show([{**row, "env_steps": 1600, "elapsed": 80.0}])
+    table.show([{**row, "state": "done"}])
+    assert log.getvalue().count("circle-s0") == 2
