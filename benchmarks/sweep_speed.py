@@ -7,7 +7,10 @@ run's own process, between updates). Prints the wall times, their ratio, the loa
 before and after (other jobs on the machine bias the ratio), and whether the sweep's summaries
 equal the single runs' (wall time aside).
 
-    .venv/bin/python benchmarks/sweep_speed.py [--first-steps 10000] [--episodes 10] [--out DIR]
+    .venv/bin/python benchmarks/sweep_speed.py [--first-steps 20000] [--episodes 10] [--out DIR]
+
+Ray adds a fixed 10-20 s here (its own start, then starting its workers), so runs of a few
+minutes each are needed for the ratio to say what a sweep of real runs gains.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ def comparable(path: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case", default="halfcheetah_velocity")
-    ap.add_argument("--first-steps", type=int, default=10_000, help="ours' (single) iteration")
+    ap.add_argument("--first-steps", type=int, default=20_000, help="ours' (single) iteration")
     ap.add_argument("--episodes", type=int, default=10, help="rollouts and final evaluations")
     ap.add_argument(
         "--out", type=Path, default=None, help="where the runs go (default: a temp dir)"
