@@ -179,12 +179,27 @@ class Killer(threading.Thread):
             time.sleep(0.02)
 
 
+@pytest.fixture
+def cluster():
+    """A Ray cluster of two nodes on this machine, started apart from the sweep: a head that
+    runs no task and one node with 2 CPUs (Ray's own multi-node test harness)."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    from ray.cluster_utils import Cluster
+
+    c = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
+    c.add_node(num_cpus=2)
+    yield c
+    c.shutdown()
+
+
 @pytest.mark.slow
-def test_a_killed_worker_is_retried_from_its_checkpoint(tiny_case, single_runs, tmp_path):
+def test_a_killed_worker_is_retried_from_its_checkpoint(tiny_case, single_runs, tmp_path, cluster):
     out = tmp_path / "sweep"
     killer = Killer(out, "tiny_cheetah-s1")
     killer.start()
-    assert main(["sweep", str(tiny_case), "--seeds", "1", "--out", str(out), *SWEEP_ARGS]) == 0
+    argv = ["sweep", str(tiny_case), "--seeds", "1", "--out", str(out), "--address",
+            cluster.address, "--env-cpus", "0", "--quiet"]  # fmt: skip
+    assert main(argv) == 0  # the sweep joins the running cluster
     killer.join()
     assert killer.killed_pid is not None, "the worker was never killed"
     got = json.loads((out / "tiny_cheetah-s1" / "summary.json").read_text())
@@ -194,6 +209,9 @@ def test_a_killed_worker_is_retried_from_its_checkpoint(tiny_case, single_runs, 
     log = SweepDir(out).log("tiny_cheetah-s1").read_text()
     assert "attempt 2" in log
     assert "continuing iter_001 from its checkpoint at" in log  # not retrained from step 0
+    import ray
+
+    assert not ray.is_initialized()  # the driver left the cluster (the fixture stops it)
 
 
 def test_run_options_become_the_settings_of_each_run(tiny_case):

@@ -38,7 +38,7 @@ class SweepResult:
 def connect(address: str | None, num_cpus: int | None = None) -> bool:
     """Join the Ray cluster at ``address`` ("auto": the one started on this machine with
     ``ray start``), or start a local one with ``num_cpus`` (default: this machine's cores).
-    Returns True when it started a local one."""
+    Returns False when Ray was already initialised by the caller (then it is used as it is)."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     import ray
 
@@ -52,8 +52,8 @@ def connect(address: str | None, num_cpus: int | None = None) -> bool:
             ray.init(address=address, **common)
         except ConnectionError as exc:
             raise ConfigError(f"--address {address}: no Ray cluster there ({exc})") from None
-        return False
-    ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, **common)
+    else:
+        ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, **common)
     return True
 
 
@@ -124,7 +124,7 @@ def run_sweep(
         if not todo:
             log(f"all {len(runs)} run(s) in {sd.root} are finished; nothing to do")
             return result
-        started_local = connect(address, num_cpus)
+        connected = connect(address, num_cpus)
         try:
             _check_fits(todo, ray)
             total = ray.cluster_resources()
@@ -161,8 +161,8 @@ def run_sweep(
                         log(f"run {name} failed: {result.failed[name]}")
                 table.show([_row(sd, n, s, session) for n, s in states.items()])
         finally:
-            if started_local:
-                ray.shutdown()
+            if connected:
+                ray.shutdown()  # a local Ray stops; a cluster is only left
     if result.failed:
         names = ", ".join(sorted(result.failed))
         raise SweepFailed(
