@@ -69,8 +69,8 @@ def run_row(sd: SweepDir, name: str, state: str | None = None) -> dict[str, Any]
         k = len(records) + 1
         current = rd.iteration(k) / "train" / "metrics.csv"
         if current.exists():
-            warm = records and read_json(rd.settings).get("warm_start", True)
-            base = records[-1]["agent_steps"] if warm else 0
+            warm = bool(records) and read_json(rd.settings).get("warm_start", True)
+            base = records[-1]["agent_steps"] if warm else 0  # a warm start continues the agent
             steps += max(0, _last_env_steps(current) - base)
         row["iteration"] = k if not rd.baseline(BASELINE_KINDS[0]).exists() else len(records)
         phase = "loop"
@@ -81,8 +81,8 @@ def run_row(sd: SweepDir, name: str, state: str | None = None) -> dict[str, Any]
                 phase = BASELINE_NAMES[kind]
     row["env_steps"] = steps
     live = state or status.get("state") or "queued"
-    if live == "running" and phase:
-        live = f"running: {phase}"
+    if live == "running":
+        live = f"running: {phase}" if phase else "running"
         if status.get("attempt", 1) > 1:
             live += f" (attempt {status['attempt']})"
     row["state"] = live
