@@ -13,7 +13,7 @@ import sys
 
 from cospec.errors import CospecError
 
-COMMAND_MODULES = ("stl", "fit", "train", "run", "baseline", "report", "label", "demo")
+COMMAND_MODULES = ("stl", "fit", "train", "run", "sweep", "baseline", "report", "label", "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:
