@@ -39,7 +39,7 @@ class TD3Config:
         True  # actor maximises min(Q1, Q2) (paper) instead of Q1 (TD3/OmniSafe)
     )
     cost_limit: float = 0.0  # d: allowed mean episode cost (sum of training costs per episode)
-    cost_shape: str = "indicator"  # training cost: indicator [rho < margin] | hinge | depth (rl/costs.py)
+    cost_shape: str = "indicator"  # training cost: indicator | hinge | depth (rl/costs.py)
     cost_margin: float = 0.0  # robustness margin of the training cost, in signal units
     cost_cap: float = 5.0  # depth: the largest training cost of one state
     multiplier: str = "lagrange"  # lambda by: lagrange (gradient steps, paper) | pid (Stooke 2020)
