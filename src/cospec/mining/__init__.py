@@ -7,6 +7,16 @@ Bayesian-optimisation fit runs.
 from cospec.mining.fit import fit
 from cospec.mining.metrics import parameter_error
 from cospec.mining.objective import balanced_mcr
+from cospec.mining.polish import PolishSettings
 from cospec.mining.result import FitResult
+from cospec.mining.version_space import VersionSpace, VersionSpaceSettings
 
-__all__ = ["balanced_mcr", "fit", "FitResult", "parameter_error"]
+__all__ = [
+    "balanced_mcr",
+    "fit",
+    "FitResult",
+    "parameter_error",
+    "PolishSettings",
+    "VersionSpace",
+    "VersionSpaceSettings",
+]

@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from cospec.mining.bo import BORun, BOSettings, bo_minimize, initial_design
+from cospec.mining.problem import select
 
 __all__ = ["block_bo_minimize"]
 
@@ -31,12 +32,11 @@ def block_bo_minimize(
     settings: BOSettings | None = None,
     block_budget: int = 30,
     block_init: int = 20,
-    use_margin: bool = True,
     progress: bool = False,
 ) -> tuple[BORun, np.ndarray]:
-    """Minimise ``objective`` ((m, k) -> (rates, secondary scores, higher better)).
+    """Minimise ``objective`` ((m, k) -> (rates, tie-break scores, higher better)).
 
-    Returns the run and all secondary scores; ``use_margin`` ranks equal rates by that score.
+    Returns the run and all tie-break scores; the incumbent is chosen by :func:`select`.
     """
     s = settings or BOSettings()
     lo = np.asarray(lo, dtype=np.float64)
@@ -45,17 +45,14 @@ def block_bo_minimize(
     run = BORun(X=np.zeros((0, k)), y=np.zeros(0))
     margins: list[np.ndarray] = []
 
-    def key(y: float, m: float) -> tuple[float, float]:
-        return (y, -m if use_margin else 0.0)
-
     t0 = time.perf_counter()
     X0 = lo + initial_design(min(n_init, budget), k, seed, s.design) * (hi - lo)
     y0, m0 = objective(X0)
     run.objective_s += time.perf_counter() - t0
     run.X, run.y, run.phase = X0, np.asarray(y0, float), ["init"] * len(X0)
     margins.append(np.asarray(m0, float))
-    best_i = min(range(len(y0)), key=lambda i: key(y0[i], m0[i]))
-    inc_x, inc_key = X0[best_i].copy(), key(y0[best_i], m0[best_i])
+    best_i = select(y0, m0)
+    inc_x, inc_y, inc_m = X0[best_i].copy(), float(y0[best_i]), float(m0[best_i])
 
     bar = None
     if progress:
@@ -96,13 +93,14 @@ def block_bo_minimize(
                 run.model_s += r.model_s
                 run.gp_fits += r.gp_fits
                 run.gp_fit_s += r.gp_fit_s
-                i = min(range(len(r.y)), key=lambda i: key(r.y[i], m[i]))
-                if key(r.y[i], m[i]) < inc_key:
-                    inc_x, inc_key = full[i].copy(), key(r.y[i], m[i])
+                # the incumbent comes first, so it moves only to a strictly better point
+                i = select(np.r_[inc_y, r.y], np.r_[inc_m, m]) - 1
+                if i >= 0:
+                    inc_x, inc_y, inc_m = full[i].copy(), float(r.y[i]), float(m[i])
                 remaining -= len(r.y)
                 if bar is not None:
                     bar.update(len(r.y))
-                    bar.set_postfix(best=f"{inc_key[0]:.4f}")
+                    bar.set_postfix(best=f"{inc_y:.4f}")
             cycle += 1
     finally:
         if bar is not None:

@@ -12,6 +12,9 @@ around the best point so far (as trust-region BO does), halving its side after
 Speed: refitting the GP's hyper-parameters from scratch at every step dominates the run time
 (MEASUREMENTS.md). Here each step conditions a fresh GP on all data but reuses the previous
 step's hyper-parameters, and re-optimises them (warm-started) only every ``refit_every`` steps.
+Each acquisition is three steps, as in BoTorch: fit a model (:func:`fit_gp`), build an
+acquisition function on it (:func:`log_expected_improvement`), optimise it
+(:func:`optimize_acquisition`); ``BOSettings`` can replace any one of them.
 BoTorch and torch are imported only when :func:`bo_minimize` runs.
 """
 
@@ -21,10 +24,19 @@ import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-__all__ = ["BOSettings", "BORun", "bo_minimize", "initial_design"]
+__all__ = [
+    "BOSettings",
+    "BORun",
+    "bo_minimize",
+    "fit_gp",
+    "initial_design",
+    "log_expected_improvement",
+    "optimize_acquisition",
+]
 
 
 @dataclass
@@ -43,6 +55,10 @@ class BOSettings:
     local_side: float = 0.2  # starting side of that box, as a fraction of each range
     local_patience: int = 3  # steps without improvement before the box side is halved
     local_min_side: float = 1.0 / 64.0  # smallest box side; it restarts at local_side after
+    # The three steps of one acquisition; None: the defaults below (fit_gp, log EI, optimize_acqf).
+    fit_model: Callable[..., Any] | None = None  # (U, yz, state, refit, settings) -> model, state
+    acquisition: Callable[..., Any] | None = None  # (model, best_f) -> acquisition function
+    optimizer: Callable[..., Any] | None = None  # (acq, (lo, hi), settings, seed) -> (k,) point
 
 
 @dataclass
@@ -146,14 +162,11 @@ def bo_minimize(
 
 
 def _next_point(run: BORun, lo, span, seed: int, step: int, s: BOSettings, state, box=None):
-    """One acquisition: unit-cube point, GP hyper-parameters, whether refit, seconds fitting."""
-    import torch
-    from botorch.acquisition import LogExpectedImprovement
-    from botorch.fit import fit_gpytorch_mll
-    from botorch.models import SingleTaskGP
-    from botorch.optim import optimize_acqf
-    from gpytorch.mlls import ExactMarginalLogLikelihood
+    """One acquisition: unit-cube point, model state, whether refit, seconds fitting.
 
+    The three steps (model, acquisition, optimiser) are the settings' functions, so each can
+    be swapped on its own.
+    """
     k = span.size
     gen = np.random.default_rng([seed, step, 7])
     y = run.y
@@ -162,18 +175,37 @@ def _next_point(run: BORun, lo, span, seed: int, step: int, s: BOSettings, state
         return (u if box is None else box[0] + u * (box[1] - box[0])), state, False, 0.0
 
     U = (run.X - lo) / span
-    train_x = torch.as_tensor(U, dtype=torch.float64)
     yz = (y.mean() - y) / y.std()  # maximise the negated, standardised objective
+    if not s.warm_start:
+        state = None  # the plain loop: fresh hyper-parameters, fitted at every step
+    refit = state is None or step % max(1, s.refit_every) == 0
+    t_fit = time.perf_counter()
+    model, new_state = (s.fit_model or fit_gp)(U, yz, state, refit, s)
+    fit_s = time.perf_counter() - t_fit
+    acq = (s.acquisition or log_expected_improvement)(model, float(yz.max()))
+    unit = (np.zeros(k), np.ones(k)) if box is None else box
+    point = (s.optimizer or optimize_acquisition)(acq, unit, s, int(gen.integers(2**31)))
+    return np.clip(point, unit[0], unit[1]), new_state, refit, fit_s
+
+
+def fit_gp(U: np.ndarray, yz: np.ndarray, state: Any, refit: bool, s: BOSettings):
+    """Model step: a ``SingleTaskGP`` on unit-cube inputs and standardised outputs.
+
+    ``state``: the previous model's hyper-parameters (or None); ``refit``: re-optimise them
+    (warm-started from ``state``). Returns the model (in eval mode) and its state.
+    """
+    import torch
+    from botorch.fit import fit_gpytorch_mll
+    from botorch.models import SingleTaskGP
+    from gpytorch.mlls import ExactMarginalLogLikelihood
+
+    train_x = torch.as_tensor(U, dtype=torch.float64)
     train_y = torch.as_tensor(yz[:, None], dtype=torch.float64)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # botorch's data-scaling hints: we scale ourselves
         model = SingleTaskGP(train_x, train_y, outcome_transform=None)
-    if not s.warm_start:
-        state = None  # the plain loop: fresh hyper-parameters, fitted at every step
-    refit = state is None or step % max(1, s.refit_every) == 0
     if state is not None:
         model.load_state_dict(state)
-    t_fit = time.perf_counter()
     if refit:
         mll = ExactMarginalLogLikelihood(model.likelihood, model)
         with warnings.catch_warnings():
@@ -183,26 +215,32 @@ def _next_point(run: BORun, lo, span, seed: int, step: int, s: BOSettings, state
             except Exception:  # a failed fit keeps the previous hyper-parameters
                 if state is not None:
                     model.load_state_dict(state)
-    fit_s = time.perf_counter() - t_fit
     model.eval()
-    acq = LogExpectedImprovement(model, best_f=float(yz.max()))
-    if box is None:
-        unit = torch.stack(
-            [torch.zeros(k, dtype=torch.float64), torch.ones(k, dtype=torch.float64)]
-        )
-    else:
-        unit = torch.as_tensor(np.stack(box), dtype=torch.float64)
-    torch.manual_seed(int(gen.integers(2**31)))
+    return model, {name: t.detach().clone() for name, t in model.state_dict().items()}
+
+
+def log_expected_improvement(model: Any, best_f: float) -> Any:
+    """Acquisition step: BoTorch's ``LogExpectedImprovement`` over the incumbent ``best_f``."""
+    from botorch.acquisition import LogExpectedImprovement
+
+    return LogExpectedImprovement(model, best_f=best_f)
+
+
+def optimize_acquisition(acq: Any, box: tuple[np.ndarray, np.ndarray], s: BOSettings, seed: int):
+    """Optimiser step: ``optimize_acqf`` (multi-start L-BFGS) over ``box``; a (k,) point back."""
+    import torch
+    from botorch.optim import optimize_acqf
+
+    bounds = torch.as_tensor(np.stack([box[0], box[1]]), dtype=torch.float64)
+    torch.manual_seed(seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         cand, _ = optimize_acqf(
             acq,
-            bounds=unit,
+            bounds=bounds,
             q=1,
             num_restarts=s.num_restarts,
             raw_samples=s.raw_samples,
             options={"maxiter": s.acq_maxiter},
         )
-    point = cand.detach().numpy().reshape(-1).clip(unit[0].numpy(), unit[1].numpy())
-    new_state = {name: t.detach().clone() for name, t in model.state_dict().items()}
-    return point, new_state, refit, fit_s
+    return cand.detach().numpy().reshape(-1)

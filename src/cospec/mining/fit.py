@@ -10,24 +10,17 @@ from typing import Any
 import numpy as np
 
 from cospec.errors import ConfigError
-from cospec.mining.blocks import block_bo_minimize
-from cospec.mining.bo import BOSettings, bo_minimize, initial_design
-from cospec.mining.metrics import groups_by_index
-from cospec.mining.objective import (
-    hinge_from_robustness,
-    margin_from_robustness,
-    mcr_from_robustness,
-    robustness_matrix,
-    slack_from_robustness,
-)
+from cospec.mining.bo import BOSettings
+from cospec.mining.polish import PolishSettings, run_polish
+from cospec.mining.problem import TIEBREAKS, Problem
 from cospec.mining.result import FitResult
+from cospec.mining.search import METHODS, SEARCHES, distinct_best, parameter_blocks
+from cospec.mining.version_space import VersionSpaceSettings, sample_version_space
 from cospec.traces import TraceSet
 
 __all__ = ["fit", "check_bounds", "DEFAULT_BUDGET", "METHODS", "TIEBREAKS"]
 
 DEFAULT_BUDGET = 100
-METHODS = ("bo", "bo_blocks", "random")
-TIEBREAKS = ("margin", "tight", "none")
 SHAPINGS = ("hinge", "none")
 
 
@@ -87,25 +80,31 @@ def fit(
     settings: BOSettings | None = None,
     groups: Sequence[Sequence[str]] | None = None,
     shaping: str = "hinge",
+    polish: PolishSettings | bool | None = None,
+    version_space: VersionSpaceSettings | bool | None = True,
 ) -> FitResult:
     """Parameters of ``template`` minimising the balanced misclassification rate on the set.
 
     ``template``: a pSTL string (parsed against ``traceset.signals``) or a ``Formula``.
-    ``method``: "bo" (GP + expected improvement over all parameters, the paper's), "bo_blocks"
-    (the same GP + EI applied to one group of parameters at a time after a global initial
-    design; groups from ``groups`` or the parameters' trailing numbers, e.g. cx1/cy1), or
-    "random" (the same budget of uniform random points). ``budget``: evaluations in all,
-    default 100; ``n_init``: points of the initial Sobol design, default half the budget.
-    ``tiebreak``: among the evaluations that reach the best rate, "margin" takes the one whose
-    boundary is furthest from the nearest correctly classified trace, "tight" the one closest
-    to the safe traces (the most restrictive), "none" the first one found (the paper's plain
-    argmin). ``shaping``: "hinge" lets the search see how wrong misclassified traces are (the
-    result is still chosen by the rate), "none" searches the plain rate.
+    ``method``: a name in :data:`cospec.mining.search.SEARCHES`: "bo" (GP + expected
+    improvement over all parameters, the paper's), "bo_blocks" (the same GP + EI applied to one
+    group of parameters at a time after a global initial design; groups from ``groups`` or the
+    parameters' trailing numbers, e.g. cx1/cy1), or "random" (the same budget of uniform random
+    points). ``budget``: evaluations of the search, default 100; ``n_init``: points of the
+    initial Sobol design, default half the budget. ``tiebreak``: among the evaluations that
+    reach the best rate, "margin" takes the one whose boundary is furthest from the nearest
+    correctly classified trace, "tight" the one closest to the safe traces (the most
+    restrictive), "none" the first one found (the paper's plain argmin). ``shaping``: "hinge"
+    lets the search see how wrong misclassified traces are (the result is still chosen by the
+    rate), "none" searches the plain rate. ``polish``: after the search, descend a smoothed
+    rate from its best points (:mod:`.polish`; True for the default settings; off by default,
+    as in the paper). ``version_space``: sample the set of parameters within a tolerance of the
+    best rate (:mod:`.version_space`; on by default, False to skip).
     """
     t_start = time.perf_counter()
     if not isinstance(traceset, TraceSet):
         raise TypeError(f"traceset must be a cospec.traces.TraceSet, got {type(traceset).__name__}")
-    if method not in METHODS:
+    if method not in SEARCHES:
         raise ConfigError(f"method must be one of {METHODS}, got {method!r}")
     if tiebreak not in TIEBREAKS:
         raise ConfigError(f"tiebreak must be one of {TIEBREAKS}, got {tiebreak!r}")
@@ -121,6 +120,11 @@ def fit(
     n_init = int(n_init)
     if not 1 <= n_init <= budget:
         raise ConfigError(f"n_init must be between 1 and budget={budget}, got {n_init}")
+    polish_s = PolishSettings() if polish is True else (polish or None)
+    vs_s = VersionSpaceSettings() if version_space is True else (version_space or None)
+    for part in (polish_s, vs_s):
+        if part is not None:
+            part.validate()
 
     formula = _as_formula(template, traceset.signals)
     names = tuple(formula.parameters)
@@ -130,79 +134,28 @@ def fit(
     data = traceset.labelled
     if data.n_safe + data.n_unsafe == 0:
         raise ValueError("fit needs labelled traces; none of the set's traces carry a label")
-    labels = data.labels
 
-    margins: list[np.ndarray] = []
-    slacks: list[np.ndarray] = []
-    rates: list[np.ndarray] = []
-    # One misclassified trace's worth of rate: the shaping term never outweighs more than that.
-    eps = 1.0 / (2.0 * max(data.n_safe, data.n_unsafe, 1))
-
-    def objective(P: np.ndarray) -> np.ndarray:
-        rob = robustness_matrix(formula, data, P)
-        rate = np.atleast_1d(mcr_from_robustness(rob, labels))
-        rates.append(rate)
-        margins.append(np.atleast_1d(margin_from_robustness(rob, labels)))
-        slacks.append(np.atleast_1d(slack_from_robustness(rob, labels)))
-        if shaping == "hinge":
-            h = np.atleast_1d(hinge_from_robustness(rob, labels))
-            return rate + eps * h / (1.0 + h)
-        return rate
-
-    s = settings or BOSettings()
-    if method == "bo":
-        run = bo_minimize(
-            objective, lo, hi, budget, n_init, seed=seed, settings=s, progress=progress
-        )
-        X, y, phase = run.X, run.y, run.phase
-        timing = {
-            "objective_s": run.objective_s,
-            "model_s": run.model_s,
-            "gp_fit_s": run.gp_fit_s,
-            "gp_fits": run.gp_fits,
-        }
-    elif method == "bo_blocks":
-        blocks = _blocks(names, groups)
-
-        def objective2(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            seen = objective(P)
-            if tiebreak == "margin":
-                return seen, margins[-1]
-            if tiebreak == "tight":
-                return seen, -slacks[-1]
-            return seen, np.zeros_like(seen)
-
-        run, _ = block_bo_minimize(
-            objective2, lo, hi, blocks, budget, n_init, seed=seed, settings=s,
-            use_margin=tiebreak != "none", progress=progress,
-        )  # fmt: skip
-        X, y, phase = run.X, run.y, run.phase
-        timing = {
-            "objective_s": run.objective_s,
-            "model_s": run.model_s,
-            "gp_fit_s": run.gp_fit_s,
-            "gp_fits": run.gp_fits,
-        }
-    else:
+    problem = Problem(formula, data, lo, hi, shaping=shaping, tiebreak=tiebreak)
+    run = SEARCHES[method](
+        problem, budget, n_init, seed, settings or BOSettings(), groups=groups, progress=progress
+    )
+    phase, timing = list(run.phase), dict(run.timing)
+    if polish_s is not None:
+        starts = distinct_best(problem, polish_s.starts)
+        blocks = parameter_blocks(names, groups)
+        pol = run_polish(problem, starts, polish_s, blocks=blocks, seed=seed)
+        phase += pol.phase
+        timing.update(pol.timing)
+    i = problem.best()
+    space = None
+    if vs_s is not None:
         t0 = time.perf_counter()
-        X = lo + initial_design(budget, lo.size, seed, "random") * (hi - lo)
-        y = objective(X)
-        phase = ["random"] * budget
-        timing = {"objective_s": time.perf_counter() - t0, "model_s": 0.0, "gp_fit_s": 0.0}
-        timing["gp_fits"] = 0
-    margin = np.concatenate(margins)
-    slack = np.concatenate(slacks)
-    y = np.concatenate(rates)  # the true rates (the search may have seen shaped values)
-
-    best = float(y.min())
-    tied = np.flatnonzero(y == best)
-    if tiebreak == "margin":
-        i = int(tied[np.argmax(margin[tied])])  # argmax keeps the earliest among equal margins
-    elif tiebreak == "tight":
-        i = int(tied[np.argmin(slack[tied])])
-    else:
-        i = int(tied[0])
-    params = {p: float(v) for p, v in zip(names, X[i])}
+        space = sample_version_space(problem, vs_s, seed=seed).to_dict()
+        timing["version_space_s"] = time.perf_counter() - t0
+    X, y = problem.X, problem.rates
+    margin, slack = problem.margins, problem.slacks
+    if len(phase) != len(y):
+        raise RuntimeError(f"search {method!r} logged {len(y)} evaluations but named {len(phase)}")
     history = [
         {
             "params": {p: float(v) for p, v in zip(names, x)},
@@ -215,7 +168,7 @@ def fit(
     ]
     formula_text = template if isinstance(template, str) else str(formula)
     return FitResult(
-        params=params,
+        params={p: float(v) for p, v in zip(names, X[i])},
         mcr=float(y[i]),
         template=formula_text,
         signals=tuple(data.signals),
@@ -231,19 +184,8 @@ def fit(
         bounds={p: (float(a), float(b)) for p, a, b in zip(names, lo, hi)},
         n_safe=data.n_safe,
         n_unsafe=data.n_unsafe,
-        n_tied=int(tied.size),
+        n_tied=int(np.sum(y == y[i])),
         timing={k: float(v) for k, v in timing.items()},
+        polished=polish_s is not None,
+        version_space=space,
     )
-
-
-def _blocks(names: tuple[str, ...], groups: Sequence[Sequence[str]] | None) -> list[list[int]]:
-    """Index blocks for block-coordinate BO: given groups, numbered groups, or one per name."""
-    if groups is None:
-        try:
-            groups = groups_by_index(list(names))
-        except ValueError:
-            groups = [(n,) for n in names]
-    flat = [n for g in groups for n in g]
-    if sorted(flat) != sorted(names) or len(set(flat)) != len(flat):
-        raise ConfigError(f"groups {list(groups)} must list every parameter {list(names)} once")
-    return [[names.index(n) for n in g] for g in groups]

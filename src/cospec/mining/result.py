@@ -37,6 +37,22 @@ class FitResult:
     n_unsafe: int = 0
     n_tied: int = 1  # evaluations that reached the best rate
     timing: dict[str, float] = field(default_factory=dict)  # objective_s, model_s, gp_fits...
+    polished: bool = False  # whether the gradient polish ran after the search
+    version_space: dict[str, Any] | None = None  # VersionSpace.to_dict(), None if not sampled
+
+    @property
+    def space(self) -> Any:
+        """The version space (a ``cospec.mining.version_space.VersionSpace``), or None."""
+        if self.version_space is None:
+            return None
+        from cospec.mining.version_space import VersionSpace
+
+        return VersionSpace.from_dict(self.version_space)
+
+    @property
+    def width(self) -> dict[str, float] | None:
+        """Width of the version space per parameter (None if it was not sampled)."""
+        return None if self.version_space is None else dict(self.version_space["width"])
 
     @property
     def formula(self) -> Any:

@@ -1,0 +1,170 @@
+"""The version space of a fit: the parameter vectors whose rate is within a tolerance of the best.
+
+Its members come from two places: the fit's own evaluations that qualify, and a hit-and-run
+sampler that walks inside the set. Each chain step draws a random direction, takes the chord of
+the bounding box through the current point, and proposes a point on it uniformly; a proposal
+outside the set shrinks the chord towards the current point (slice-sampling shrinkage) until
+one lands inside, so the chain never leaves the set and reaches slivers as thin as the data
+make them. All chains propose in one batched robustness call.
+
+The width of a parameter is the spread (max - min) of its values over the members: how far the
+labels so far leave that parameter undetermined. Where members disagree about a trace (some
+predict it safe, some unsafe), a label on it would cut the set: that is what query selection
+asks about (:meth:`VersionSpace.disagreement`).
+
+Imports numpy only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from cospec.mining.objective import mcr_from_robustness, robustness_matrix
+from cospec.mining.problem import Problem
+from cospec.traces import TraceSet
+
+__all__ = ["VersionSpace", "VersionSpaceSettings", "sample_version_space"]
+
+
+@dataclass
+class VersionSpaceSettings:
+    """How the version space is built (defaults measured in docs/mining.md)."""
+
+    tolerance: float = 0.0  # members' rate is at most the best rate + this
+    chains: int = 8  # hit-and-run chains, started from distinct qualifying evaluations
+    steps: int = 40  # steps per chain
+    max_shrinks: int = 12  # chord shrinkages per step before the chain stays put
+    keep: int = 64  # members stored on the FitResult (a random subset; all make the width)
+
+    def validate(self) -> None:
+        from cospec.errors import ConfigError
+
+        if not (isinstance(self.tolerance, (int, float)) and self.tolerance >= 0):
+            raise ConfigError(f"version_space.tolerance must be >= 0, got {self.tolerance!r}")
+        for name in ("chains", "steps", "max_shrinks", "keep"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ConfigError(f"version_space.{name} must be a positive integer, got {v!r}")
+
+
+@dataclass
+class VersionSpace:
+    """Members of the version space and their spread per parameter."""
+
+    names: tuple[str, ...]
+    members: np.ndarray  # (m, k) a sample of members, in ``names`` order
+    lo: dict[str, float]  # smallest value of each parameter over all members
+    hi: dict[str, float]  # largest value
+    best_rate: float
+    tolerance: float
+    n_members: int  # members found (qualifying evaluations + accepted sampler states)
+    evaluations: int  # objective evaluations the sampler made
+
+    @property
+    def width(self) -> dict[str, float]:
+        """Spread (max - min) of each parameter over the members."""
+        return {n: self.hi[n] - self.lo[n] for n in self.names}
+
+    @property
+    def max_width(self) -> float:
+        return max(self.width.values()) if self.names else 0.0
+
+    def predictions(self, formula: Any, traces: TraceSet) -> np.ndarray:
+        """(m, n) bool: member i predicts trace j safe (robustness > 0)."""
+        return robustness_matrix(formula, traces, self.members) > 0.0
+
+    def disagreement(self, formula: Any, traces: TraceSet) -> np.ndarray:
+        """(n,) in [0, 0.5]: the smaller of the fractions of members predicting safe / unsafe."""
+        p = self.predictions(formula, traces).mean(axis=0)
+        return np.minimum(p, 1.0 - p)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "names": list(self.names),
+            "members": self.members.tolist(),
+            "lo": dict(self.lo),
+            "hi": dict(self.hi),
+            "width": self.width,
+            "max_width": self.max_width,
+            "best_rate": self.best_rate,
+            "tolerance": self.tolerance,
+            "n_members": self.n_members,
+            "evaluations": self.evaluations,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> VersionSpace:
+        names = tuple(d["names"])
+        return cls(
+            names=names,
+            members=np.asarray(d["members"], dtype=np.float64).reshape(-1, len(names)),
+            lo={k: float(v) for k, v in d["lo"].items()},
+            hi={k: float(v) for k, v in d["hi"].items()},
+            best_rate=float(d["best_rate"]),
+            tolerance=float(d["tolerance"]),
+            n_members=int(d["n_members"]),
+            evaluations=int(d["evaluations"]),
+        )
+
+
+def sample_version_space(
+    problem: Problem, settings: VersionSpaceSettings | None = None, seed: int = 0
+) -> VersionSpace:
+    """The version space around the best rate in ``problem``'s log (see the module text)."""
+    s = settings or VersionSpaceSettings()
+    s.validate()
+    rng = np.random.default_rng([seed, 4242])
+    lo, span = problem.lo, problem.hi - problem.lo
+    X, rates = problem.X, problem.rates
+    best = float(rates.min())
+    threshold = best + float(s.tolerance) + 1e-12
+    seeds_u = np.unique(((X[rates <= threshold] - lo) / span).round(12), axis=0)
+    starts = seeds_u[rng.permutation(len(seeds_u))[: s.chains]]
+    cur = starts[rng.integers(len(starts), size=s.chains)] if len(starts) < s.chains else starts
+    samples = [seeds_u]
+    evaluations = 0
+
+    def inside(U: np.ndarray) -> np.ndarray:
+        rob = problem.robustness(lo + U * span)
+        return np.atleast_1d(mcr_from_robustness(rob, problem.labels)) <= threshold
+
+    for _ in range(s.steps):
+        d = rng.normal(size=cur.shape)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_a, t_b = (0.0 - cur) / d, (1.0 - cur) / d
+        t_min = np.nanmax(np.where(d != 0, np.minimum(t_a, t_b), -np.inf), axis=1)
+        t_max = np.nanmin(np.where(d != 0, np.maximum(t_a, t_b), np.inf), axis=1)
+        pending = np.ones(len(cur), dtype=bool)
+        for _ in range(s.max_shrinks):
+            idx = np.flatnonzero(pending)
+            if idx.size == 0:
+                break
+            t = rng.uniform(t_min[idx], t_max[idx])
+            prop = np.clip(cur[idx] + t[:, None] * d[idx], 0.0, 1.0)
+            ok = inside(prop)
+            evaluations += idx.size
+            cur[idx[ok]] = prop[ok]
+            pending[idx[ok]] = False
+            bad = idx[~ok]
+            t_bad = t[~ok]
+            t_min[bad] = np.where(t_bad < 0, t_bad, t_min[bad])
+            t_max[bad] = np.where(t_bad >= 0, t_bad, t_max[bad])
+        samples.append(cur[~pending].copy())
+    U = np.vstack(samples)
+    members = lo + U * span
+    keep = members[rng.permutation(len(members))[: s.keep]]
+    names = problem.names
+    return VersionSpace(
+        names=names,
+        members=keep,
+        lo={n: float(v) for n, v in zip(names, members.min(axis=0))},
+        hi={n: float(v) for n, v in zip(names, members.max(axis=0))},
+        best_rate=best,
+        tolerance=float(s.tolerance),
+        n_members=len(members),
+        evaluations=evaluations,
+    )
