@@ -81,13 +81,17 @@ def test_output_directory_must_be_new_or_resumed(tmp_path):
         run(None, tmp_path / "nothing", resume=True, progress=False)
 
 
+PAPER_RULES = {"queries": "all", "stop_rule": "paper", "fit_polish": False}
+
+
 @pytest.mark.slow
 def test_two_iterations_interrupted_then_resumed(tmp_path):
+    """The paper's loop (every rollout labelled, stop on alpha), interrupted and resumed."""
     out = tmp_path / "run"
     logs: list[str] = []
     first = CountingLabeler(interrupt_at=2)
     with pytest.raises(KeyboardInterrupt):
-        run(tiny_settings(), out, labeler=first, progress=False, log=logs.append)
+        run(tiny_settings(**PAPER_RULES), out, labeler=first, progress=False, log=logs.append)
     rd = RunDir(out)
     assert first.asked == [1]
     assert rd.completed_iterations() == [1]
@@ -115,6 +119,13 @@ def test_two_iterations_interrupted_then_resumed(tmp_path):
     assert summary["iterations"] == 2
     assert summary["converged"] is False  # the strict labeller keeps alpha low
     assert "max_iterations=2" in summary["stop_reason"]
+    assert summary["stopped_because"] == "max_iterations" and summary["queries"] == "all"
+    # the paper's rule ends on the fit the last iteration trained under
+    assert (
+        summary["learned_params"]
+        == json.loads((rd.iteration(2) / "fit.json").read_text())["params"]
+    )
+    assert not (rd.iteration(3) / "fit.json").exists()
     assert summary["labels_used"] == 6 + 2 * 3
     # warm start: iteration 2 continues iteration 1's agent
     assert summary["env_steps_total"] == 1_200 + 600

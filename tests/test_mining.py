@@ -315,3 +315,112 @@ def test_cli_fit_case_on_paper_traces(capsys) -> None:
     assert main(["fit", "--case", "halfcheetah_velocity", "--traces", f]) == 2
     assert "load_paper_traces" in capsys.readouterr().err
     assert main(["fit", "--traces", f, "--paper"]) == 2
+
+
+# ------------------------------------------------- selection, BO steps, polish, version space
+def test_one_selection_rule_lowest_rate_then_score_then_earliest() -> None:
+    from cospec.mining.problem import select, tiebreak_scores
+
+    rates = np.array([0.2, 0.1, 0.1, 0.1, 0.3])
+    assert select(rates, np.array([9.0, 1.0, 2.0, 2.0, 9.0])) == 2
+    assert select(rates, np.zeros(5)) == 1
+    margin, slack = np.array([1.0, 3.0]), np.array([0.5, np.inf])
+    np.testing.assert_array_equal(tiebreak_scores("margin", margin, slack), margin)
+    np.testing.assert_array_equal(tiebreak_scores("tight", margin, slack), [-0.5, -np.inf])
+    with pytest.raises(ValueError, match="tiebreak"):
+        tiebreak_scores("coin", margin, slack)
+
+
+def test_bo_steps_can_be_swapped_one_at_a_time() -> None:
+    from cospec.mining.bo import BOSettings
+
+    calls: list[tuple] = []
+
+    def centre_of_box(acq, box, settings, seed):  # an optimiser that ignores the acquisition
+        calls.append((box[0].copy(), box[1].copy()))
+        return 0.5 * (box[0] + box[1])
+
+    ts = circle_set(n=40)
+    s = BOSettings(optimizer=centre_of_box, local_frac=0.0)
+    res = fit(CIRCLE, ts, {"x_neg": (-2, 0), "x_pos": (0, 2)}, budget=10, n_init=6, settings=s)
+    assert len(calls) == 4  # one per BO step; model and acquisition stay BoTorch's
+    bo = [h["params"] for h in res.history if h["phase"] == "bo"]
+    assert bo and all(p == {"x_neg": -1.0, "x_pos": 1.0} for p in bo)
+
+
+def test_search_methods_share_one_run_record() -> None:
+    from cospec.mining.search import SEARCHES
+
+    assert set(SEARCHES) == {"bo", "bo_blocks", "random"}
+    ts = circle_set(n=30)
+    for method in SEARCHES:
+        res = fit(CIRCLE, ts, {"x_neg": (-2, 0), "x_pos": (0, 2)}, method=method, budget=12,
+                  n_init=6, version_space=False)  # fmt: skip
+        assert len(res.history) == 12 and {"objective_s", "model_s", "gp_fits"} <= set(res.timing)
+
+
+def test_smoothed_rate_tends_to_the_rate() -> None:
+    from cospec.mining.polish import smoothed_rate
+
+    labels = np.array([1, 1, 0, 0, 0], dtype=np.int8)
+    rob = np.array([[0.3, -0.2, -0.4, 0.1, -1.0], [1.0, 1.0, -1.0, -1.0, -1.0]])
+    np.testing.assert_allclose(
+        smoothed_rate(rob, labels, 1e-4), mcr_from_robustness(rob, labels), atol=1e-12
+    )
+    assert 0.0 < smoothed_rate(rob, labels, 1.0)[1] < 0.5  # smooth: every trace counts a little
+
+
+def test_polish_finds_the_zero_error_hazards_bo_misses() -> None:
+    from cospec.mining.synthetic import HAZARD_CENTRES, hazard_template, hazard_truth, hazard_walks
+
+    ts = hazard_walks(400, seed=5)
+    true = hazard_truth(HAZARD_CENTRES)
+    b = {p: (-2.0, 2.0) for p in true}
+    kw = dict(budget=40, n_init=30, seed=0, version_space=False)
+    plain = fit(hazard_template(4), ts, b, **kw)
+    polished = fit(hazard_template(4), ts, b, polish=True, **kw)
+    assert polished.history[:40] == plain.history  # the same search, then the polish
+    assert polished.polished and not plain.polished
+    assert {h["phase"] for h in polished.history[40:]} <= {"polish", "polish-hop"}
+    assert plain.mcr > 0.05 and polished.mcr == 0.0
+    assert parameter_error("hazards", polished.params, true)["mean_group_error"] < 0.05
+    assert balanced_mcr(polished.formula, ts) == polished.mcr
+
+
+def test_version_space_members_stay_inside_and_narrow_with_data() -> None:
+    from cospec.mining import VersionSpaceSettings
+
+    b = {"x_neg": (-2, 0), "x_pos": (0, 2)}
+    f = stl.parse(CIRCLE, signals=["x", "y"])
+    widths = []
+    for n in (12, 200):
+        ts = circle_set(n=n, seed=1)
+        res = fit(CIRCLE, ts, b, budget=30, n_init=20, polish=True)
+        vs = res.space
+        assert vs.best_rate == res.mcr == 0.0 and vs.n_members > len(vs.members) >= 20
+        rates = balanced_mcr(f, ts, vs.members)
+        assert np.all(rates <= vs.best_rate + vs.tolerance)
+        assert vs.lo["x_neg"] <= -1.2 <= vs.hi["x_neg"] or n == 12  # truth among the members
+        assert res.width == vs.width and res.width["x_pos"] > 0
+        widths.append(vs.max_width)
+    assert widths[1] < 0.5 * widths[0]
+    loose = fit(CIRCLE, circle_set(n=200, seed=1), b, budget=30, n_init=20,
+                version_space=VersionSpaceSettings(tolerance=0.05))  # fmt: skip
+    assert loose.space.max_width > widths[1]
+    with pytest.raises(ConfigError, match="version_space.tolerance"):
+        fit(CIRCLE, circle_set(n=10), b, budget=4, version_space=VersionSpaceSettings(-1.0))
+
+
+def test_version_space_disagreement_marks_traces_inside_the_gap() -> None:
+    rng = np.random.default_rng(1)
+    peaks = np.concatenate([rng.uniform(1.0, 2.5, 15), rng.uniform(4.0, 5.0, 15)])
+    v = peaks[:, None] * np.sin(np.linspace(0, np.pi, 50))[None] ** 2
+    ts = labelled(CHEETAH, ("x", "v_x"), np.stack([np.cumsum(v, 1), v], -1), {"u_max": 3.2096})
+    res = fit(CHEETAH, ts, {"u_max": (0, 5)}, budget=16, n_init=8)
+    vs = res.space
+    assert vs.lo["u_max"] < 2.6 and vs.hi["u_max"] > 3.9  # the gap between the classes
+    probe_peaks = np.array([1.5, 3.2, 4.5])
+    pv = probe_peaks[:, None] * np.sin(np.linspace(0, np.pi, 50))[None] ** 2
+    probe = TraceSet(("x", "v_x"), np.stack([np.cumsum(pv, 1), pv], -1))
+    d = vs.disagreement(stl.parse(CHEETAH, ["x", "v_x"]), probe)
+    assert d[0] == 0.0 and d[2] == 0.0 and d[1] > 0.2

@@ -53,6 +53,26 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="render every N-th step of each rollout into a GIF for the labelling page")  # fmt: skip
     p.add_argument("--initial-traces", default=None,
                    help="a labelled trace set (.npz) to start from instead of generated traces")  # fmt: skip
+    q = p.add_argument_group("labels and stopping (docs/run-directory.md)")
+    q.add_argument("--queries", choices=("disagreement", "all"), default=None,
+                   help="disagreement (default): ask about the pool rollouts the version space "
+                   "disagrees on most plus a random alpha sample; all: the paper's rule, label "
+                   "every one of --rollouts")  # fmt: skip
+    q.add_argument("--n-queries", type=int, default=None,
+                   help="disagreement: pool rollouts asked about per iteration (default 6)")  # fmt: skip
+    q.add_argument("--alpha-sample", type=int, default=None,
+                   help="disagreement: random policy rollouts labelled for alpha (default 10)")  # fmt: skip
+    q.add_argument("--pool-factor", type=int, default=None,
+                   help="disagreement: candidate pool = this times --rollouts (default 3)")  # fmt: skip
+    q.add_argument("--stop-rule", choices=("spec", "paper"), default=None,
+                   help="spec (default): alpha >= delta and the version space narrower than "
+                   "--stop-width, or --label-budget spent; paper: alpha >= delta")  # fmt: skip
+    q.add_argument("--stop-width", type=float, default=None,
+                   help="spec: largest version-space width per parameter to stop at (default 0.05)")  # fmt: skip
+    q.add_argument("--label-budget", type=int, default=None,
+                   help="spec: stop once this many labels exist (initial ones included)")  # fmt: skip
+    q.add_argument("--paper-rules", action="store_true",
+                   help="the paper's loop: --queries all --stop-rule paper, no gradient polish")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run_command)
 
@@ -98,6 +118,7 @@ def run_command(args: argparse.Namespace) -> int:
             eval_episodes=args.eval_episodes,
             initial_traces=args.initial_traces,
             animate_every=args.animate_every,
+            **query_overrides(args),
         )
         out = (
             args.out
@@ -108,6 +129,28 @@ def run_command(args: argparse.Namespace) -> int:
         summary = run(settings, out, labeler=labeler, progress=not args.quiet)
     print_result(summary, Path(out))
     return 0
+
+
+def query_overrides(args: argparse.Namespace) -> dict:
+    """The query-selection and stop-rule settings the options ask for (None: the default)."""
+    out = {
+        "queries": args.queries,
+        "n_queries": args.n_queries,
+        "alpha_sample": args.alpha_sample,
+        "pool_factor": args.pool_factor,
+        "stop_rule": args.stop_rule,
+        "stop_width": args.stop_width,
+        "label_budget": args.label_budget,
+    }
+    if args.paper_rules:
+        clash = [k for k in ("queries", "stop_rule") if out[k] not in (None, PAPER_RULES[k])]
+        if clash:
+            raise ConfigError(f"--paper-rules contradicts --{clash[0].replace('_', '-')}")
+        out.update(PAPER_RULES)
+    return out
+
+
+PAPER_RULES = {"queries": "all", "stop_rule": "paper", "fit_polish": False}
 
 
 def _stored(out: Path) -> dict:
@@ -136,6 +179,12 @@ def print_result(summary: dict, out: Path) -> None:
         f"(delta {summary['delta']:.2f}); {summary['labels_used']} labels; "
         f"{summary['env_steps_total']:,} env steps"
     )
+    if summary.get("version_space"):
+        print(
+            f"version-space width (max over parameters): {summary['version_space']['max_width']:.4f}"
+        )
+    if summary.get("stopped_because"):
+        print(f"stopped because: {summary['stopped_because']} ({summary['stop_reason']})")
     for name, m in summary["methods"].items():
         sf = "n/a" if m["safe_fraction"] is None else f"{100 * m['safe_fraction']:.0f}%"
         cost = "n/a" if m["episode_cost"] is None else f"{m['episode_cost']:.2f}"

@@ -23,6 +23,7 @@ from cospec.traces import TraceSet
 FIT_SEED = 1_000
 ROLLOUT_SEED = 2_000_003
 FINAL_SEED = 3_000_017
+POOL_SEED = 500_000  # episode-seed offset between the parts of a query pool
 CHECKPOINT_EVERY = 10_000
 
 
@@ -129,7 +130,8 @@ class Run:
     # ------------------------------------------------------------------ one iteration
 
     def fit(self, k: int, dataset: TraceSet):
-        from cospec.mining import FitResult, fit
+        """The fit that iteration ``k`` trains under, on every label so far (cached on disk)."""
+        from cospec.mining import FitResult, VersionSpaceSettings, fit
 
         path = self.rd.iteration(k) / "fit.json"
         if path.exists():
@@ -144,6 +146,8 @@ class Run:
             n_init=s.fit_n_init,
             seed=s.seed * FIT_SEED + k,
             progress=self.progress,
+            polish=s.fit_polish,
+            version_space=VersionSpaceSettings(tolerance=float(s.version_tolerance)),
         )
         result.save(path)
         return result
@@ -183,57 +187,164 @@ class Run:
         return agent
 
     def rollouts(self, k: int, agent, formula) -> tuple[TraceSet, dict[str, Any]]:
+        """Iteration ``k``'s rollouts: the policy's own, then (query selection) the noisy pool.
+
+        Provenance ``action_noise`` tells them apart (0 for the policy's own); the returns and
+        costs in the info are those of the policy's own rollouts.
+        """
+        from cospec.loop.queries import pool_plan
+
         it = self.rd.iteration(k)
         path, info_path = it / "rollouts.npz", it / "rollouts_eval.json"
         if path.exists() and info_path.exists():
             return TraceSet.load(path), read_json(info_path)
+        s = self.settings
         formulas = {"learned": formula}
         if self.true_formula is not None:
             formulas["true"] = self.true_formula
-        res = agent.evaluate(
-            self.settings.rollouts,
-            formulas=formulas,
-            seed=self.settings.seed * ROLLOUT_SEED + 1_000 * k,
-            render_every=self.settings.animate_every,
-        )
-        if res.frames:
+        plan = [(0.0, s.rollouts)]
+        if s.queries == "disagreement":
+            plan = pool_plan(s.rollouts, s.pool_factor, tuple(s.pool_noise))
+        parts, frames = [], []
+        for part, (noise, n) in enumerate(plan):
+            res = agent.evaluate(
+                n,
+                formulas=formulas,
+                seed=s.seed * ROLLOUT_SEED + 1_000 * k + POOL_SEED * part,
+                render_every=s.animate_every,
+                action_noise=noise,
+            )
+            parts.append(res)
+            frames += list(res.frames or [])
+        if frames:
             from cospec.labeling import write_animation
             from cospec.labeling.store import animation_path, label_dir_for
 
-            folder = label_dir_for(self.rd.root, k)
-            for i, frames in enumerate(res.frames):
-                write_animation(frames, animation_path(folder, i))
-        traces = _with_iteration(res.traces, k, policy="ours")
+            folder = label_dir_for(self.rd.root, k) if s.queries == "all" else it / "pool_anim"
+            for i, fr in enumerate(frames):
+                write_animation(fr, animation_path(folder, i))
+        traces = _with_iteration(TraceSet.concat([r.traces for r in parts]), k, policy="ours")
+        res = parts[0]
         info = {
             "returns": res.returns.tolist(),
             "costs": {name: c.tolist() for name, c in res.costs.items()},
             "env_costs": res.env_costs.tolist(),
             "seeds": list(res.seeds),
             **{f"mean_{key}": value for key, value in res.summary().items()},
+            "pool": [{"action_noise": nz, "episodes": n} for nz, n in plan],
+            "rollout_env_steps": int(sum(int(r.lengths.sum()) for r in parts)),
         }
         traces.save(path)
         write_json(info_path, info)
         return traces, info
 
-    def label(self, k: int, rollouts: TraceSet) -> TraceSet:
+    def choose(self, k: int, pool: TraceSet, fit, labels_so_far: int) -> dict[str, Any]:
+        """Which pool rollouts are labelled in iteration ``k`` (``queries.json``, cached)."""
+        from cospec.loop.queries import select_queries
+
+        path = self.rd.iteration(k) / "queries.json"
+        if path.exists():
+            return read_json(path)
+        s = self.settings
+        if s.queries == "all":
+            chosen = {"alpha": list(range(len(pool))), "queries": [], "pool_size": len(pool)}
+        else:
+            room = len(pool) if s.label_budget is None else max(0, s.label_budget - labels_so_far)
+            n_alpha = min(s.alpha_sample, room)
+            n_q = min(s.n_queries, room - n_alpha)
+            own = np.array([p.get("action_noise", 0.0) == 0.0 for p in pool.provenance])
+            chosen = select_queries(
+                pool, own, max(n_alpha, 1), n_q, fit.space, self.template, fit.formula,
+                seed=s.seed * FIT_SEED + k,
+            )  # fmt: skip
+        write_json(path, chosen)
+        return chosen
+
+    def label(self, k: int, rollouts: TraceSet, chosen: dict[str, Any] | None = None) -> TraceSet:
+        """Labels of the chosen rollouts (all of them without ``chosen``), alpha sample first;
+        provenance ``query`` says why each was asked: ``alpha`` or ``disagreement``."""
         from cospec.labeling import LabelContext
 
         path = self.rd.iteration(k) / "labelled.npz"
         if path.exists():
             return TraceSet.load(path)
+        if chosen is not None and self.settings.queries != "all":
+            idx = list(chosen["alpha"]) + list(chosen["queries"])
+            why = ["alpha"] * len(chosen["alpha"]) + ["disagreement"] * len(chosen["queries"])
+            asked = rollouts.select(np.array(idx, dtype=np.int64))
+            asked.provenance = [{**p, "query": w} for p, w in zip(asked.provenance, why)]
+            self._copy_animations(k, idx)
+        else:
+            asked = TraceSet(
+                rollouts.signals, rollouts.traces, rollouts.labels, rollouts.lengths,
+                [{**p, "query": "alpha"} for p in rollouts.provenance],
+            )  # fmt: skip
         ctx = LabelContext(
             run_dir=self.rd.root, iteration=k, case_name=self.case.name, scene=dict(self.case.scene)
         )
         labeler = self.labeler
-        labels = np.asarray(labeler.label(rollouts, ctx), dtype=bool)
-        labelled = rollouts.with_labels(labels, labeler=getattr(labeler, "name", "labeller"))
+        labels = np.asarray(labeler.label(asked, ctx), dtype=bool)
+        labelled = asked.with_labels(labels, labeler=getattr(labeler, "name", "labeller"))
         labelled.save(path)
         return labelled
+
+    def _copy_animations(self, k: int, idx: list[int]) -> None:
+        import shutil
+
+        from cospec.labeling.store import animation_path, label_dir_for
+
+        src = self.rd.iteration(k) / "pool_anim"
+        if not src.exists():
+            return
+        folder = label_dir_for(self.rd.root, k)
+        for j, i in enumerate(idx):
+            if animation_path(src, i).exists():
+                dst = animation_path(folder, j)
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(animation_path(src, i), dst)
+
+    def stop_reason(self, records, dataset: TraceSet, fit=None) -> tuple[str, str] | None:
+        """(code, sentence) when the loop should stop before another iteration, else None.
+
+        Without ``fit``: the checks that need no new fit (max_iterations, label budget, the
+        paper's alpha rule). With ``fit`` (the fit on every label so far): the specification
+        rule's alpha and width test.
+        """
+        s = self.settings
+        n = len(records)
+        alpha = records[-1]["alpha"] if records else dataset.safe_fraction
+        if fit is None:
+            if s.stop_rule == "paper" and n and alpha >= s.delta:
+                return "alpha", (
+                    f"converged: alpha {alpha:.2f} >= delta {s.delta:.2f} after {n} iteration(s)"
+                )
+            if s.stop_rule == "spec" and s.label_budget is not None:
+                if dataset.n_labelled >= s.label_budget:
+                    return "label_budget", (
+                        f"label budget spent: {dataset.n_labelled} labels >= {s.label_budget} "
+                        f"after {n} iteration(s) (alpha {alpha:.2f})"
+                    )
+            if n >= s.max_iterations:
+                return "max_iterations", (
+                    f"stopped at max_iterations={s.max_iterations} with alpha {alpha:.2f}"
+                    + (f" (delta {s.delta:.2f})" if alpha < s.delta else "")
+                )
+            return None
+        width = fit.version_space["max_width"] if fit.version_space else float("inf")
+        if s.stop_rule == "spec" and n and alpha >= s.delta and width <= s.stop_width:
+            return "alpha_and_width", (
+                f"converged: alpha {alpha:.2f} >= delta {s.delta:.2f} and the version space is "
+                f"{width:.4f} <= {s.stop_width:.4f} wide after {n} iteration(s)"
+            )
+        return None
 
     # ------------------------------------------------------------------ the loop
 
     def iterate(self) -> tuple[list[dict[str, Any]], TraceSet]:
-        """Outer iterations until alpha >= delta or max_iterations; returns records, data."""
+        """Outer iterations until the stop rule says stop; returns records, data.
+
+        The reason is left in ``self.stopped`` as (code, sentence).
+        """
         s = self.settings
         initial = self.initial_data()
         dataset = initial
@@ -253,11 +364,17 @@ class Run:
                 f"alpha {alpha:.2f}; delta {s.delta:.2f}"
             )
         k = len(records)
-        while alpha < s.delta and k < s.max_iterations:
+        while True:
+            stop = self.stop_reason(records, dataset)
+            if stop:
+                break
+            fit = self.fit(k + 1, dataset)  # on every label so far
+            stop = self.stop_reason(records, dataset, fit)
+            if stop:
+                break
             k += 1
             t0 = time.perf_counter()
             it = self.rd.iteration(k)
-            fit = self.fit(k, dataset)
             formula = fit.formula
             self.log(f"iter {k}: fitted {formula.to_text(digits=4)} (mcr {fit.mcr:.3f})")
             warm = s.warm_start and k > 1
@@ -267,18 +384,26 @@ class Run:
                 s.later_steps if warm else s.first_steps,
                 self.rd.iteration(k - 1) / "agent.pt" if warm else None,
             )
-            rollouts, info = self.rollouts(k, agent, formula)
-            labelled = self.label(k, rollouts)
+            pool, info = self.rollouts(k, agent, formula)
+            chosen = self.choose(k, pool, fit, dataset.n_labelled)
+            labelled = self.label(k, pool, chosen)
             dataset = dataset.append(labelled)
-            alpha = labelled.safe_fraction
+            sample = labelled.select(
+                np.array([p.get("query") == "alpha" for p in labelled.provenance], dtype=bool)
+            )
+            alpha = sample.safe_fraction if len(sample) else float("nan")
             base_steps = records[-1]["agent_steps"] if warm else 0
             train_steps = agent.total_steps - base_steps
             steps_so_far = sum(r["train_steps"] for r in records) + train_steps
+            width = fit.width or {}
             record = {
                 "iteration": k,
                 "alpha": float(alpha),
-                "n_safe": int(labelled.n_safe),
-                "n_rollouts": len(labelled),
+                "n_safe": int(sample.n_safe),
+                "n_rollouts": len(sample),
+                "n_queries": len(chosen.get("queries", [])),
+                "pool_size": len(pool),
+                "labels_this_iteration": len(labelled),
                 "mean_return": float(info["mean_return"]),
                 "mean_cost_learned": float(info.get("mean_cost_learned", np.nan)),
                 "mean_cost_true": float(info["mean_cost_true"])
@@ -288,21 +413,28 @@ class Run:
                 "train_steps": int(train_steps),
                 "agent_steps": int(agent.total_steps),
                 "env_steps_total": int(steps_so_far),
+                "rollout_env_steps": int(info.get("rollout_env_steps", 0)),
                 "fit_mcr": float(fit.mcr),
                 "fit_wall_time_s": float(fit.wall_time_s),
+                "vs_max_width": float(max(width.values())) if width else None,
+                **{f"width_{name}": float(v) for name, v in width.items()},
                 "formula": str(formula),
                 "params": dict(fit.params),
+                "width": dict(width),
                 "wall_time_s": time.perf_counter() - t0,
             }
             write_json(it / "record.json", record)
             records.append(record)
             self.rd.write_iterations_csv(records)
             self.log(
-                f"iter {k}: alpha {alpha:.2f} ({labelled.n_safe}/{len(labelled)} safe), "
+                f"iter {k}: alpha {alpha:.2f} ({sample.n_safe}/{len(sample)} safe), "
+                f"{record['n_queries']} queries, "
                 f"return {record['mean_return']:.1f}, labels {record['labels_used']}, "
+                f"width {record['vs_max_width'] if width else float('nan'):.4f}, "
                 f"env steps {record['env_steps_total']:,}, "
                 f"elapsed {_fmt_time(time.perf_counter() - self.t_start)}"
             )
+        self.stopped = stop
         return records, dataset
 
     # ------------------------------------------------------------------ after the loop
@@ -432,27 +564,21 @@ def _run(r: Run, settings: LoopSettings, rd: RunDir, log) -> dict[str, Any]:
             f"the initial data is already {dataset.safe_fraction:.0%} safe (delta "
             f"{settings.delta:.0%}): nothing to learn; use more unsafe initial traces"
         )
-    last = records[-1]
-    converged = last["alpha"] >= settings.delta
-    reason = (
-        f"converged: alpha {last['alpha']:.2f} >= delta {settings.delta:.2f} "
-        f"after {len(records)} iteration(s)"
-        if converged
-        else f"stopped at max_iterations={settings.max_iterations} with alpha "
-        f"{last['alpha']:.2f} < delta {settings.delta:.2f}"
-    )
+    code, reason = r.stopped
     log(reason)
-    from cospec.mining import FitResult
     from cospec.rl import Agent
 
-    k = last["iteration"]
-    learned = FitResult.load(rd.iteration(k) / "fit.json").formula
+    k = records[-1]["iteration"]
+    # the paper keeps the fit its last iteration trained under; the specification rule ends on
+    # a fit to every label, the last iteration's included
+    final_fit = r.fit(k + 1, dataset) if settings.stop_rule == "spec" else r.fit(k, dataset)
+    learned = final_fit.formula
     ours = Agent.load(rd.iteration(k) / "agent.pt")
     evals = {"ours": r.final_evaluation("ours", ours, learned)}
     for kind, agent in r.baselines(int(ours.total_steps)).items():
         evals[f"baseline_{kind}"] = r.final_evaluation(f"baseline_{kind}", agent, learned)
     mcr = r.held_out_mcr(learned)
-    summary = build_summary(r, records, evals, mcr, converged, reason, dataset)
+    summary = build_summary(r, records, evals, mcr, (code, reason), dataset, final_fit)
     write_json(rd.summary, summary)
     try:
         from cospec.report import write_report

@@ -8,6 +8,7 @@ from typing import Any
 
 from cospec.envs.case import FIT_METHODS, PRESET_NAMES
 from cospec.errors import ConfigError
+from cospec.loop.queries import QUERY_RULES, STOP_RULES
 
 PRESETS = PRESET_NAMES
 # Env steps of iteration 1 and of each later (warm-started) iteration, where the case says
@@ -37,6 +38,20 @@ class LoopSettings:
     fit_budget: int = 100  # objective evaluations of each upper-level fit
     fit_n_init: int = 50  # of which initial Sobol points
     fit_method: str = "bo"  # upper-level optimiser: bo (the paper's GP + EI) | bo_blocks | random
+    fit_polish: bool = True  # after BO, a gradient polish of a smoothed rate (False: the paper's)
+    version_tolerance: float = 0.0  # version space: parameters within this rate of the best
+    queries: str = "disagreement"  # who is asked: disagreement (version-space queries from a
+    # pool plus a random alpha sample of the policy's rollouts) | all (the paper's: all n_R)
+    n_queries: int = 6  # disagreement: rollouts chosen from the pool per iteration
+    alpha_sample: int = 10  # disagreement: random policy rollouts labelled to estimate alpha
+    # (at most ``rollouts``, the policy's own rollouts it is drawn from)
+    pool_factor: int = 3  # disagreement: candidate pool = pool_factor * rollouts
+    pool_noise: list[float] = field(default_factory=lambda: [0.1, 0.3, 0.6])  # action-noise
+    # levels of the pool's boundary-seeking rollouts (fraction of half the action range)
+    stop_rule: str = "spec"  # spec: alpha >= delta and version space narrow, or label budget
+    # spent | paper: alpha >= delta
+    stop_width: float = 0.05  # spec: the version space's width in every parameter at most this
+    label_budget: int | None = None  # spec: stop once this many labels (initial included) exist
     eval_episodes: int = 50  # final rollouts per method for return, cost and safe fraction
     animate_every: int = 0  # >0: render every n-th step of each rollout into a GIF for labellers
     rl_overrides: dict[str, Any] = field(default_factory=dict)  # TD3Config fields to change
@@ -49,7 +64,7 @@ class LoopSettings:
         if self.preset not in PRESETS:
             raise ConfigError(f"preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         for name in ("max_iterations", "first_steps", "rollouts", "fit_budget", "fit_n_init",
-                     "eval_episodes"):  # fmt: skip
+                     "eval_episodes", "n_queries", "alpha_sample", "pool_factor"):  # fmt: skip
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
@@ -71,6 +86,30 @@ class LoopSettings:
             raise ConfigError(
                 f"fit_n_init ({self.fit_n_init}) must not exceed fit_budget ({self.fit_budget})"
             )
+        if self.queries not in QUERY_RULES:
+            raise ConfigError(
+                f"queries must be one of {', '.join(QUERY_RULES)}, got {self.queries!r}"
+            )
+        if self.stop_rule not in STOP_RULES:
+            raise ConfigError(
+                f"stop_rule must be one of {', '.join(STOP_RULES)}, got {self.stop_rule!r}"
+            )
+        if not isinstance(self.pool_noise, (list, tuple)) or not all(
+            isinstance(x, (int, float)) and x >= 0 for x in self.pool_noise
+        ):
+            raise ConfigError(f"pool_noise must be a list of numbers >= 0, got {self.pool_noise!r}")
+        for name in ("stop_width", "version_tolerance"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or v < 0:
+                raise ConfigError(f"{name} must be a number >= 0, got {v!r}")
+        if self.label_budget is not None and (
+            not isinstance(self.label_budget, int) or self.label_budget < 1
+        ):
+            raise ConfigError(
+                f"label_budget must be a positive integer or null, got {self.label_budget!r}"
+            )
+        if not isinstance(self.fit_polish, bool):
+            raise ConfigError(f"fit_polish must be true or false, got {self.fit_polish!r}")
         for name in ("n_initial_safe", "n_initial_unsafe"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be a non-negative integer")
@@ -80,10 +119,14 @@ class LoopSettings:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LoopSettings:
+        """Settings from a dict; one written before query selection existed keeps the paper's
+        rules (label all rollouts, stop on alpha, no polish), so its run resumes as it began."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ConfigError(f"unknown run setting(s): {', '.join(unknown)}")
+        if "queries" not in data:
+            data = {"queries": "all", "stop_rule": "paper", "fit_polish": False, **data}
         return cls(**data)
 
 

@@ -5,17 +5,22 @@ from __future__ import annotations
 import time
 from typing import Any
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 METHOD_KEYS = ("episode_return", "episode_cost", "safe_fraction")
 
 
-def build_summary(run, records, evals, mcr, converged, reason, dataset) -> dict[str, Any]:
-    """Gather a finished run's numbers into one JSON-ready dict."""
+def build_summary(run, records, evals, mcr, stopped, dataset, final_fit) -> dict[str, Any]:
+    """Gather a finished run's numbers into one JSON-ready dict.
+
+    ``stopped``: (code, sentence) of the stop rule; ``final_fit``: the fit the learned
+    specification comes from.
+    """
     from cospec.mining import parameter_error
 
     s, case = run.settings, run.case
+    code, reason = stopped
     last = records[-1]
-    learned_params = dict(last["params"])
+    learned_params = dict(final_fit.params)
     true_params = dict(case.true_params) if case.true_params else None
     error = None
     if true_params and set(true_params) == set(learned_params):
@@ -48,19 +53,29 @@ def build_summary(run, records, evals, mcr, converged, reason, dataset) -> dict[
         "warm_start": s.warm_start,
         "labeler": s.labeler,
         "delta": s.delta,
-        "converged": bool(converged),
+        "converged": code in ("alpha", "alpha_and_width"),
         "stop_reason": reason,
+        "stopped_because": code,
+        "stop_rule": s.stop_rule,
+        "stop_width_tolerance": s.stop_width,
+        "label_budget": s.label_budget,
+        "queries": s.queries,
         "iterations": len(records),
         "alpha_per_iteration": [r["alpha"] for r in records],
         "return_per_iteration": [r["mean_return"] for r in records],
         "labels_used": int(dataset.n_labelled),
+        "labels_per_iteration": [r.get("labels_this_iteration", r["n_rollouts"]) for r in records],
+        "rollout_env_steps": int(sum(r.get("rollout_env_steps", 0) for r in records)),
         "env_steps_total": int(sum(r["train_steps"] for r in records)),
         "env_steps_final_policy": int(last["agent_steps"]),
         "wall_time_s": float(wall),
         "learned_params": learned_params,
         "true_params": true_params,
         "signals": list(case.signals),
-        "learned_formula": last["formula"],
+        "learned_formula": str(final_fit.formula),
+        "learned_fit_mcr": float(final_fit.mcr),
+        "version_space": _space(final_fit),
+        "width_per_iteration": [r.get("width") for r in records],
         "true_formula": str(run.true_formula) if run.true_formula is not None else None,
         "parameter_error": error,
         "mcr_learned": mcr["mcr_learned"],
@@ -70,3 +85,12 @@ def build_summary(run, records, evals, mcr, converged, reason, dataset) -> dict[
         "baseline_unconstrained_safe": baseline1_safe,
         "note": note,
     }
+
+
+def _space(fit) -> dict[str, Any] | None:
+    """The final fit's version space without its members: width per parameter and more."""
+    vs = fit.version_space
+    if vs is None:
+        return None
+    keys = ("width", "max_width", "lo", "hi", "best_rate", "tolerance", "n_members")
+    return {key: vs[key] for key in keys}

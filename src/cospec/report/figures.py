@@ -111,12 +111,42 @@ def alpha_curve(run_dir: Path, out: Path) -> Path:
     return _save(fig, out / "alpha_per_iteration.png")
 
 
+def width_curve(run_dir: Path, out: Path) -> Path | None:
+    """Width of the version space per parameter against the outer iteration (log scale).
+
+    Point k is the fit iteration k trained under; the last point, one further, is the final fit
+    on every label (where the run kept one). None for runs without a version space.
+    """
+    s = summary(run_dir)
+    widths = [w for w in s.get("width_per_iteration") or [] if w]
+    if not widths:
+        return None
+    final = (s.get("version_space") or {}).get("width")
+    series = widths + ([final] if final and s.get("stop_rule") == "spec" else [])
+    fig, ax = plt.subplots(figsize=(6, 4))
+    names = list(series[0])
+    cmap = plt.get_cmap("tab10" if len(names) <= 10 else "tab20")
+    for i, name in enumerate(names):
+        ys = [max(w.get(name, float("nan")), 1e-6) for w in series]
+        ax.plot(range(1, len(ys) + 1), ys, "o-", color=cmap(i % cmap.N), label=name, ms=4)
+    ax.axhline(s.get("stop_width_tolerance") or 0.05, color="0.4", ls="--", lw=1,
+               label="stop tolerance")  # fmt: skip
+    ax.set_yscale("log")
+    ax.set_xlabel("fit of outer iteration (last: the final fit on every label)")
+    ax.set_ylabel("version-space width (max - min)")
+    ax.set_title("How far the labels leave each parameter open")
+    ax.legend(fontsize=7, ncol=2 if len(names) > 4 else 1)
+    return _save(fig, out / "version_space_width.png")
+
+
 def write_figures(run_dir) -> list[Path]:
     run_dir = Path(run_dir)
     out = run_dir / "report"
-    return [
+    paths = [
         bo_curves(run_dir, out),
         policy_curves(run_dir, out),
         safe_bars(run_dir, out),
         alpha_curve(run_dir, out),
+        width_curve(run_dir, out),
     ]
+    return [p for p in paths if p is not None]

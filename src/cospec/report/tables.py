@@ -76,10 +76,25 @@ def tables_markdown(s: dict[str, Any]) -> str:
     if held:
         parts += ["", f"held-out set: {held['traces']} rollouts ({held['safe']} safe, "
                       f"{held['unsafe']} unsafe) of the final policies, labelled by the oracle."]  # fmt: skip
+    vs = s.get("version_space")
+    if vs:
+        parts += ["", "## Version space of the learned parameters", ""]
+        rows = [[n, _num(vs["lo"][n], 4), _num(vs["hi"][n], 4), _num(w, 4)]
+                for n, w in vs["width"].items()]  # fmt: skip
+        parts.append(table(["parameter", "lowest member", "highest member", "width"], rows))
+        parts += ["", f"members: parameters whose rate on the fitting traces is within "
+                      f"{vs['tolerance']:g} of the best ({vs['best_rate']:.4f}); "
+                      f"{vs['n_members']} found."]  # fmt: skip
     parts += ["", "## Outer iterations", ""]
-    rows = [[k + 1, _num(a, 2), _num(r, 1)]
-            for k, (a, r) in enumerate(zip(s["alpha_per_iteration"], s["return_per_iteration"]))]  # fmt: skip
-    parts.append(table(["iteration", "alpha", "mean return"], rows))
+    labels = s.get("labels_per_iteration") or [None] * len(s["alpha_per_iteration"])
+    widths = s.get("width_per_iteration") or [None] * len(s["alpha_per_iteration"])
+    rows = [[k + 1, _num(a, 2), _num(r, 1), _num(n), _num(max(w.values()) if w else None, 4)]
+            for k, (a, r, n, w) in enumerate(zip(s["alpha_per_iteration"],
+                                                 s["return_per_iteration"], labels, widths))]  # fmt: skip
+    parts.append(table(["iteration", "alpha", "mean return", "labels asked", "max width"], rows))
+    if s.get("stopped_because"):
+        parts += ["", f"stop rule `{s.get('stop_rule')}`: stopped because "
+                      f"`{s['stopped_because']}`."]  # fmt: skip
     return "\n".join(parts) + "\n"
 
 

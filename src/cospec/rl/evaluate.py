@@ -97,18 +97,25 @@ def evaluate(
     seed: int | None = None,
     render_every: int = 0,
     env: Any = None,
+    action_noise: float = 0.0,
 ) -> EvalResult:
-    """Run `n_episodes` deterministic episodes of the agent's policy.
+    """Run `n_episodes` episodes of the agent's policy (deterministic unless `action_noise`).
 
     Traces hold the signal at reset and after every step (length steps + 1); a formula's cost is
     the number of steps after which its pointwise robustness is negative (what training
     minimises). `formulas`: name -> formula (or text); None uses {"learned": agent.formula}.
     Episode i resets with seed `seed + i` (seed None: derived from agent.total_steps).
+    `action_noise` > 0 adds Gaussian noise of that standard deviation (as a fraction of half
+    the action range) to every action, clipped to the range, from a generator seeded by the
+    episode seed (the agent's own training generator is not touched): rollouts that wander off
+    the policy's path, towards the edges of what it keeps safe.
     """
     if not isinstance(n_episodes, (int, np.integer)) or n_episodes <= 0:
         raise ConfigError(f"n_episodes must be a positive integer, got {n_episodes!r}")
     if render_every < 0:
         raise ConfigError(f"render_every must be >= 0, got {render_every}")
+    if not (np.isfinite(action_noise) and action_noise >= 0):
+        raise ConfigError(f"action_noise must be a finite number >= 0, got {action_noise!r}")
     from cospec.traces import TraceSet
 
     fs = _formulas(agent, formulas)
@@ -118,6 +125,7 @@ def evaluate(
     for i in range(int(n_episodes)):
         ep_seed = base + i
         obs, info = env.reset(seed=ep_seed)
+        noise_rng = np.random.default_rng([ep_seed, 31]) if action_noise > 0 else None
         sig = [np.asarray(info["signal"], dtype=np.float64)]
         ret, ecost, shots = 0.0, 0.0, []
         if render_every:
@@ -125,7 +133,13 @@ def evaluate(
         done = False
         t = 0
         while not done:
-            obs, reward, terminated, truncated, info = env.step(agent.act(obs))
+            action = agent.act(obs)
+            if noise_rng is not None:
+                low, high = np.asarray(agent.act_low), np.asarray(agent.act_high)
+                jitter = noise_rng.normal(0.0, action_noise, size=np.shape(action))
+                action = np.clip(action + jitter * (high - low) / 2.0, low, high)
+                action = action.astype(np.float32)
+            obs, reward, terminated, truncated, info = env.step(action)
             t += 1
             ret += float(reward)
             ecost += float(info.get("env_cost", info.get("cost", 0.0)))
@@ -159,6 +173,7 @@ def evaluate(
             "algo": agent.algo,
             "agent_steps": agent.total_steps,
             "formula": None if agent.formula is None else str(agent.formula),
+            "action_noise": float(action_noise),
         }
         for s in seeds
     ]

@@ -297,13 +297,15 @@ class Agent:
         seed: int | None = None,
         render_every: int = 0,
         env: Any = None,
+        action_noise: float = 0.0,
     ) -> Any:
-        """Deterministic rollouts; see cospec.rl.evaluate.evaluate."""
+        """Rollouts (deterministic unless ``action_noise``); see cospec.rl.evaluate.evaluate."""
         from cospec.rl.evaluate import evaluate
 
         return evaluate(
-            self, n_episodes, formulas=formulas, seed=seed, render_every=render_every, env=env
-        )
+            self, n_episodes, formulas=formulas, seed=seed, render_every=render_every, env=env,
+            action_noise=action_noise,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self, include_buffer: bool = True) -> dict[str, Any]:

@@ -1,0 +1,113 @@
+"""Which rollouts the person is asked about, and when the loop stops.
+
+Query selection (``queries="disagreement"``, the default). Each iteration rolls out a pool of
+``pool_factor * rollouts`` candidates: ``rollouts`` of the policy as it is (deterministic) and
+the rest with exploration noise on the actions (``pool_noise`` levels, evenly), which wander
+towards the edges of what the policy keeps safe. The person labels
+
+- ``alpha_sample`` of the policy's own rollouts drawn at random: alpha is estimated from these
+  alone, so it stays an unbiased estimate of the policy's safe fraction; and
+- ``n_queries`` rollouts from the rest of the pool chosen greedily to split the fit's version
+  space into as many equally likely parts as possible: each pick maximises the entropy of the
+  partition of the version-space members by their predictions on the traces picked so far.
+  The first pick is the trace the members disagree on most; later picks cut the members
+  where the earlier ones did not, so a one-parameter interval is cut at spread quantiles
+  rather than several times at its middle. Equal picks go to the trace nearest the fitted
+  boundary (smallest |robustness| under the fitted parameters).
+
+``queries="all"`` is the paper's rule: ``rollouts`` deterministic rollouts, every one labelled,
+alpha over all of them.
+
+Stop rules. ``"paper"``: alpha >= delta. ``"spec"`` (default): alpha >= delta *and* the version
+space of the fit on every label so far is at most ``stop_width`` wide in every parameter, or
+``label_budget`` labels spent. Both stop at ``max_iterations``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from cospec.traces import TraceSet
+
+__all__ = ["QUERY_RULES", "STOP_RULES", "pool_plan", "select_queries", "partition_entropy"]
+
+QUERY_RULES = ("disagreement", "all")
+STOP_RULES = ("spec", "paper")
+
+
+def pool_plan(rollouts: int, pool_factor: int, noise: tuple[float, ...]) -> list[tuple[float, int]]:
+    """(action noise, episodes) of each part of the pool; the first part is the policy itself."""
+    plan = [(0.0, int(rollouts))]
+    extra = (int(pool_factor) - 1) * int(rollouts)
+    levels = [float(x) for x in noise if float(x) > 0]
+    if extra > 0 and levels:
+        base, rem = divmod(extra, len(levels))
+        plan += [(lv, base + (1 if i < rem else 0)) for i, lv in enumerate(levels)]
+    return [(lv, n) for lv, n in plan if n > 0]
+
+
+def partition_entropy(pred: np.ndarray) -> float:
+    """Entropy (bits) of the partition of members (rows of ``pred``, (m, j) bool) by row."""
+    if pred.shape[1] == 0:
+        return 0.0
+    _, counts = np.unique(pred, axis=0, return_counts=True)
+    p = counts / counts.sum()
+    return float(-(p * np.log2(p)).sum())
+
+
+def select_queries(
+    pool: TraceSet,
+    own: np.ndarray,
+    n_alpha: int,
+    n_queries: int,
+    space: Any,
+    template: Any,
+    fitted: Any,
+    seed: int,
+) -> dict[str, Any]:
+    """Indices into ``pool`` of the alpha sample and of the queries, with their scores.
+
+    ``own``: bool mask of the policy's own (noise-free) rollouts. ``space``: the fit's
+    ``VersionSpace`` (None: queries nearest the fitted boundary); ``template``: the pSTL template
+    (a Formula) the members bind; ``fitted``: the bound fitted formula.
+    """
+    rng = np.random.default_rng([seed, 55])
+    own_idx = np.flatnonzero(own)
+    alpha = np.sort(rng.choice(own_idx, size=min(n_alpha, own_idx.size), replace=False))
+    rest = np.setdiff1d(np.arange(len(pool)), alpha)
+    cand = pool.select(rest)
+    from cospec import stl
+
+    near = np.abs(np.asarray(stl.robustness(fitted, cand.traces, lengths=cand.lengths)))
+    jitter = rng.random(rest.size)
+    if space is not None and len(space.members):
+        pred = space.predictions(template, cand).T  # (candidates, members)
+        disagree = np.minimum(pred.mean(axis=1), 1.0 - pred.mean(axis=1))
+    else:
+        pred = np.zeros((rest.size, 0), dtype=bool)
+        disagree = np.zeros(rest.size)
+    chosen: list[int] = []
+    gains: list[float] = []
+    current = 0.0
+    for _ in range(min(n_queries, rest.size)):
+        best, best_key = -1, None
+        for j in range(rest.size):
+            if j in chosen:
+                continue
+            h = partition_entropy(pred[chosen + [j]].T) if pred.shape[1] else 0.0
+            key = (round(h, 12), -near[j], jitter[j])
+            if best_key is None or key > best_key:
+                best, best_key = j, key
+        chosen.append(best)
+        gains.append(best_key[0] - current)
+        current = best_key[0]
+    return {
+        "alpha": [int(i) for i in alpha],
+        "queries": [int(rest[j]) for j in chosen],
+        "disagreement": [float(disagree[j]) for j in chosen],
+        "entropy_gain_bits": [float(g) for g in gains],
+        "pool_disagreeing": int(np.sum(disagree > 0)),
+        "pool_size": len(pool),
+    }

@@ -1,0 +1,85 @@
+"""Query selection and the pool plan (no environment needed: synthetic speed traces)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cospec import stl
+from cospec.errors import ConfigError
+from cospec.loop import LoopSettings
+from cospec.loop.queries import partition_entropy, pool_plan, select_queries
+from cospec.mining import VersionSpace
+from cospec.traces import TraceSet
+
+CHEETAH = "G(not(v_x > u_max))"
+
+
+def speed_traces(peaks) -> TraceSet:
+    v = np.asarray(peaks, float)[:, None] * np.sin(np.linspace(0, np.pi, 30))[None] ** 2
+    return TraceSet(("x", "v_x"), np.stack([np.cumsum(v, 1), v], -1))
+
+
+def interval_space(lo: float, hi: float, m: int = 41) -> VersionSpace:
+    members = np.linspace(lo, hi, m)[:, None]
+    return VersionSpace(("u_max",), members, {"u_max": lo}, {"u_max": hi}, 0.0, 0.0, m, 0)
+
+
+def test_pool_plan_splits_the_extra_rollouts_over_the_noise_levels():
+    assert pool_plan(50, 3, (0.1, 0.3, 0.6)) == [(0.0, 50), (0.1, 34), (0.3, 33), (0.6, 33)]
+    assert pool_plan(5, 1, (0.2,)) == [(0.0, 5)]
+    assert sum(n for _, n in pool_plan(7, 4, (0.5, 0.0))) == 28  # a zero level is skipped
+
+
+def test_partition_entropy_counts_equally_likely_cells():
+    assert partition_entropy(np.zeros((8, 0), bool)) == 0.0
+    assert partition_entropy(np.array([[0], [0], [1], [1]], bool)) == pytest.approx(1.0)
+    both = np.array([[0, 0], [0, 1], [1, 0], [1, 1]], bool)
+    assert partition_entropy(both) == pytest.approx(2.0)
+
+
+def test_queries_cut_the_version_space_at_spread_places_and_alpha_is_own_rollouts():
+    peaks = np.r_[np.linspace(1.0, 5.0, 41), np.full(10, 2.0)]
+    pool = speed_traces(peaks)
+    own = np.zeros(len(pool), bool)
+    own[-10:] = True  # the policy's own rollouts (peak 2.0: safe, no disagreement)
+    template = stl.parse(CHEETAH, ["x", "v_x"])
+    fitted = template.bind(u_max=3.0)
+    out = select_queries(pool, own, 4, 3, interval_space(2.5, 4.0), template, fitted, seed=0)
+    assert len(out["alpha"]) == 4 and all(own[i] for i in out["alpha"])
+    assert not set(out["alpha"]) & set(out["queries"])
+    q = peaks[out["queries"]]
+    assert np.all((q > 2.5) & (q < 4.0))  # only traces the members disagree on
+    assert abs(q[0] - 3.25) < 0.15  # the first cut halves the interval
+    assert np.min(np.diff(np.sort(q))) > 0.2  # later cuts elsewhere, not again at the middle
+    assert out["entropy_gain_bits"][0] == pytest.approx(1.0, abs=0.05)
+    again = select_queries(pool, own, 4, 3, interval_space(2.5, 4.0), template, fitted, seed=0)
+    assert again == out  # reproducible from the seed
+
+
+def test_without_a_version_space_queries_go_nearest_the_fitted_boundary():
+    pool = speed_traces([1.0, 2.9, 3.05, 4.0, 2.0, 2.0])
+    own = np.array([0, 0, 0, 0, 1, 1], bool)
+    template = stl.parse(CHEETAH, ["x", "v_x"])
+    out = select_queries(pool, own, 1, 2, None, template, template.bind(u_max=3.0), seed=1)
+    assert sorted(out["queries"]) == [1, 2]
+
+
+def test_query_settings_errors_name_the_field():
+    base = dict(case="halfcheetah_velocity")
+    with pytest.raises(ConfigError, match="queries must be one of"):
+        LoopSettings(**base, queries="some")
+    with pytest.raises(ConfigError, match="stop_rule"):
+        LoopSettings(**base, stop_rule="never")
+    with pytest.raises(ConfigError, match="n_queries"):
+        LoopSettings(**base, n_queries=0)
+    with pytest.raises(ConfigError, match="label_budget"):
+        LoopSettings(**base, label_budget=0)
+    with pytest.raises(ConfigError, match="pool_noise"):
+        LoopSettings(**base, pool_noise=[-0.1])
+    with pytest.raises(ConfigError, match="stop_width"):
+        LoopSettings(**base, stop_width=-1.0)
+    # settings written before query selection existed resume under the paper's rules
+    old = LoopSettings.from_dict({"case": "circle"})
+    assert (old.queries, old.stop_rule, old.fit_polish) == ("all", "paper", False)
+    assert LoopSettings(case="circle").queries == "disagreement"
