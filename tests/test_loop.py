@@ -155,3 +155,52 @@ def test_two_iterations_interrupted_then_resumed(tmp_path):
     agg = json.loads((tmp_path / "agg" / "aggregate.json").read_text())
     assert agg["iterations"] == {"mean": 2.0, "std": 0.0, "n": 2}
     assert "± 0.00" in (tmp_path / "agg" / "aggregate.md").read_text()
+
+
+@pytest.mark.slow
+def test_query_selection_loop_resumes_and_stops_on_the_label_budget(tmp_path):
+    """cospec's loop: a pool with noisy rollouts, version-space queries plus a random alpha
+    sample, interrupted while labelling iteration 2, resumed, stopped by the label budget."""
+    out = tmp_path / "run"
+    s = dict(alpha_sample=2, n_queries=2, pool_factor=2, pool_noise=[0.5], max_iterations=3,
+             label_budget=6 + 4 + 4)  # fmt: skip
+    first = CountingLabeler(interrupt_at=2)
+    with pytest.raises(KeyboardInterrupt):
+        run(tiny_settings(**s), out, labeler=first, progress=False, log=lambda m: None)
+    rd = RunDir(out)
+    assert first.asked == [1] and rd.completed_iterations() == [1]
+    it1 = rd.iteration(1)
+    from cospec.traces import TraceSet
+
+    pool = TraceSet.load(it1 / "rollouts.npz")
+    noise = [p["action_noise"] for p in pool.provenance]
+    assert len(pool) == 6 and noise == [0.0] * 3 + [0.5] * 3
+    assert not np.allclose(pool.traces[0], pool.traces[3])  # the noise moves the cheetah
+    asked = TraceSet.load(it1 / "labelled.npz")
+    chosen = json.loads((it1 / "queries.json").read_text())
+    assert [p["query"] for p in asked.provenance] == ["alpha"] * 2 + ["disagreement"] * 2
+    assert all(noise[i] == 0.0 for i in chosen["alpha"])
+    np.testing.assert_array_equal(asked.traces, pool.traces[chosen["alpha"] + chosen["queries"]])
+    # iteration 2 chose its queries before the interruption: the resume asks the same ones
+    q2 = (rd.iteration(2) / "queries.json").read_text()
+
+    second = CountingLabeler()
+    summary = run(None, out, resume=True, labeler=second, progress=False, log=lambda m: None)
+    assert second.asked == [2]
+    assert (rd.iteration(2) / "queries.json").read_text() == q2
+    assert summary["stopped_because"] == "label_budget" and summary["converged"] is False
+    assert summary["labels_used"] == 14 and summary["labels_per_iteration"] == [4, 4]
+    assert summary["stop_rule"] == "spec" and summary["queries"] == "disagreement"
+    assert summary["rollout_env_steps"] > 0
+    rec = json.loads((rd.iteration(1) / "record.json").read_text())
+    assert rec["n_rollouts"] == 2 and rec["n_queries"] == 2 and rec["labels_this_iteration"] == 4
+    # the specification rule ends on a fit to every label (iteration 3's fit, never trained on)
+    final = json.loads((rd.iteration(3) / "fit.json").read_text())
+    assert final["n_safe"] + final["n_unsafe"] == 14
+    assert summary["learned_params"] == final["params"]
+    assert summary["version_space"]["width"] == final["version_space"]["width"]
+    assert [set(w) for w in summary["width_per_iteration"]] == [{"u_max"}, {"u_max"}]
+    header = (out / "iterations.csv").read_text().splitlines()[0].split(",")
+    assert {"vs_max_width", "width_u_max", "n_queries", "labels_this_iteration"} <= set(header)
+    assert (out / "report" / "version_space_width.png").stat().st_size > 0
+    assert "Version space" in (out / "report" / "tables.md").read_text()
