@@ -61,6 +61,8 @@ def main() -> None:
     ap.add_argument("--searches", nargs="+", default=[m for m, _ in SEARCHES])
     ap.add_argument("--goal", action="store_true", help="also the goal case on the paper's traces")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--paper-dir", type=Path, default=PAPER_DIR,
+                    help="folder of the paper's trace files (default ../shared/data/...)")  # fmt: skip
     args = ap.parse_args()
     budgets = dict(SEARCHES)
     rows = []
@@ -81,7 +83,7 @@ def main() -> None:
         from cospec.traces import load_paper_traces
 
         case = get_case("goal")
-        ts = load_paper_traces(PAPER_DIR / "goal.npz")
+        ts = load_paper_traces(args.paper_dir / "goal.npz")
         ts = ts.with_labels(oracle_labels(case, ts), labeler="oracle")
         for seed in args.seeds:
             for polish in (False, True):

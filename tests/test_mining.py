@@ -137,8 +137,10 @@ def test_fit_recovers_circle_limits_and_records_history() -> None:
     res = fit(CIRCLE, ts, b, budget=40, n_init=20, seed=0)
     assert res.mcr <= 0.05
     assert abs(res.params["x_neg"] + 1.2) < 0.1 and abs(res.params["x_pos"] - 1.0) < 0.1
-    phases = [h["phase"] for h in res.history]
-    assert len(res.history) == 40 and phases.count("init") == 20 and phases[-1] == "bo-local"
+    phases = [h["phase"] for h in res.history if h["phase"] != "version-space"]
+    assert len(phases) == 40 and phases.count("init") == 20 and phases[-1] == "bo-local"
+    # the version space's members come last, each one logged (so the selection may pick one)
+    assert len(res.history) == 40 + len(res.space.members)
     assert res.best_so_far == sorted(res.best_so_far, reverse=True)
     assert res.best_so_far[-1] == res.mcr == min(h["mcr"] for h in res.history)
     assert res.timing["gp_fits"] >= 1 and res.timing["objective_s"] > 0
@@ -195,7 +197,7 @@ def test_fit_runs_the_eight_hazard_goal_template() -> None:
     ts, true = _hazard_set(centres, n=80, seed=3)
     b = {p: (v - 0.3, v + 0.3) for p, v in true.items()}
     res = fit(hazards_template(8), ts, b, budget=24, n_init=16, seed=0)
-    assert len(res.params) == 16 and len(res.history) == 24
+    assert len(res.params) == 16 and len(res.history) == 24 + len(res.space.members)
     assert res.mcr <= res.history[0]["mcr"]
     err = parameter_error("goal", res.params, true)
     assert err["max_group_error"] <= np.hypot(0.3, 0.3) + 1e-9
@@ -205,7 +207,8 @@ def test_block_bo_improves_on_its_initial_design() -> None:
     centres = np.array([[-1.0, 0.5], [0.8, -0.6], [0.5, 1.2]])
     ts, true = _hazard_set(centres, n=150, seed=4)
     b = {p: (-2.0, 2.0) for p in true}
-    res = fit(hazards_template(3), ts, b, method="bo_blocks", budget=130, n_init=40, seed=0)
+    res = fit(hazards_template(3), ts, b, method="bo_blocks", budget=130, n_init=40, seed=0,
+              version_space=False)  # fmt: skip
     phases = [h["phase"] for h in res.history]
     assert phases[:40] == ["init"] * 40 and {"block0", "block1", "block2"} <= set(phases)
     assert len(res.history) == 130
@@ -226,7 +229,8 @@ def test_same_seed_same_result_other_seed_differs() -> None:
 
 def test_random_method_uses_whole_budget() -> None:
     ts = circle_set(n=30)
-    res = fit(CIRCLE, ts, {"x_neg": (-2, 0), "x_pos": (0, 2)}, method="random", budget=50)
+    res = fit(CIRCLE, ts, {"x_neg": (-2, 0), "x_pos": (0, 2)}, method="random", budget=50,
+              version_space=False)  # fmt: skip
     assert len(res.history) == 50 and res.timing["gp_fits"] == 0
     assert all(-2 <= h["params"]["x_neg"] <= 0 for h in res.history)
 

@@ -68,7 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="spec (default): alpha >= delta and the version space narrower than "
                    "--stop-width, or --label-budget spent; paper: alpha >= delta")  # fmt: skip
     q.add_argument("--stop-width", type=float, default=None,
-                   help="spec: largest version-space width per parameter to stop at (default 0.05)")  # fmt: skip
+                   help="spec: largest version-space width per parameter to stop at (default 0.03)")  # fmt: skip
     q.add_argument("--label-budget", type=int, default=None,
                    help="spec: stop once this many labels exist (initial ones included)")  # fmt: skip
     q.add_argument("--paper-rules", action="store_true",

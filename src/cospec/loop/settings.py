@@ -50,7 +50,7 @@ class LoopSettings:
     # levels of the pool's boundary-seeking rollouts (fraction of half the action range)
     stop_rule: str = "spec"  # spec: alpha >= delta and version space narrow, or label budget
     # spent | paper: alpha >= delta
-    stop_width: float = 0.05  # spec: the version space's width in every parameter at most this
+    stop_width: float = 0.03  # spec: the version space's width in every parameter at most this
     label_budget: int | None = None  # spec: stop once this many labels (initial included) exist
     eval_episodes: int = 50  # final rollouts per method for return, cost and safe fraction
     animate_every: int = 0  # >0: render every n-th step of each rollout into a GIF for labellers

@@ -146,12 +146,14 @@ def fit(
         pol = run_polish(problem, starts, polish_s, blocks=blocks, seed=seed)
         phase += pol.phase
         timing.update(pol.timing)
-    i = problem.best()
     space = None
     if vs_s is not None:
         t0 = time.perf_counter()
-        space = sample_version_space(problem, vs_s, seed=seed).to_dict()
+        vs = sample_version_space(problem, vs_s, seed=seed)
+        phase += ["version-space"] * len(vs.members)
+        space = vs.to_dict()
         timing["version_space_s"] = time.perf_counter() - t0
+    i = problem.best()  # over search, polish and the version space's members
     X, y = problem.X, problem.rates
     margin, slack = problem.margins, problem.slacks
     if len(phase) != len(y):

@@ -34,9 +34,10 @@ class PolishSettings:
 
     starts: int = 4  # distinct best points of the search to start from
     steps: int = 150  # gradient steps per start
-    lr: float = 0.02  # Adam step size, in unit-cube coordinates
+    lr: float = 0.02  # first Adam step size, in unit-cube coordinates
+    lr_end: float = 0.0002  # last step size (annealed geometrically with the temperature)
     t_start: float = 0.5  # first temperature, times the median |robustness| at the start
-    t_end: float = 0.005  # last temperature, same units
+    t_end: float = 0.0001  # last temperature, same units
     fd_step: float = 1e-5  # forward-difference step, in unit-cube coordinates
     hops: int = 16  # block relocations of the incumbent, each polished (stop at rate 0)
     hop_candidates: int = 64  # random places tried per block and hop
@@ -52,7 +53,7 @@ class PolishSettings:
                 raise ConfigError(f"polish.{name} must be a positive integer, got {v!r}")
         if not isinstance(self.hops, int) or self.hops < 0:
             raise ConfigError(f"polish.hops must be a non-negative integer, got {self.hops!r}")
-        for name in ("lr", "t_start", "t_end", "fd_step", "hop_t_start"):
+        for name in ("lr", "lr_end", "t_start", "t_end", "fd_step", "hop_t_start"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"polish.{name} must be positive, got {getattr(self, name)!r}")
 
@@ -96,7 +97,8 @@ def _descend(problem: Problem, u: np.ndarray, temps: np.ndarray, s: PolishSettin
     eye = np.eye(k) * h
     m1, m2 = np.zeros(k), np.zeros(k)
     best_u, best_key = u.copy(), (np.inf, -np.inf)
-    for step, temp in enumerate(temps, start=1):
+    lrs = np.geomspace(s.lr, s.lr_end, len(temps))
+    for step, (temp, lr) in enumerate(zip(temps, lrs), start=1):
         # forward differences inside the box: step backwards where u sits at the top
         sgn = np.where(u + h > 1.0, -1.0, 1.0)
         U = np.vstack([u, u + eye * sgn[:, None]])
@@ -109,7 +111,7 @@ def _descend(problem: Problem, u: np.ndarray, temps: np.ndarray, s: PolishSettin
         m1 = 0.9 * m1 + 0.1 * g
         m2 = 0.999 * m2 + 0.001 * g * g
         mh, vh = m1 / (1 - 0.9**step), m2 / (1 - 0.999**step)
-        u = np.clip(u - s.lr * mh / (np.sqrt(vh) + 1e-12), 0.0, 1.0)
+        u = np.clip(u - lr * mh / (np.sqrt(vh) + 1e-12), 0.0, 1.0)
     key = _key(problem, problem.robustness(lo + u[None] * span))
     if key[0] < best_key[0] or (key[0] == best_key[0] and key[1] > best_key[1]):
         best_u, best_key = u.copy(), key

@@ -38,13 +38,14 @@ class VersionSpaceSettings:
     steps: int = 40  # steps per chain
     max_shrinks: int = 12  # chord shrinkages per step before the chain stays put
     keep: int = 64  # members stored on the FitResult (a random subset; all make the width)
+    rounds: int = 3  # walks restarted from a lower rate met on the way, at most
 
     def validate(self) -> None:
         from cospec.errors import ConfigError
 
         if not (isinstance(self.tolerance, (int, float)) and self.tolerance >= 0):
             raise ConfigError(f"version_space.tolerance must be >= 0, got {self.tolerance!r}")
-        for name in ("chains", "steps", "max_shrinks", "keep"):
+        for name in ("chains", "steps", "max_shrinks", "keep", "rounds"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ConfigError(f"version_space.{name} must be a positive integer, got {v!r}")
@@ -110,27 +111,19 @@ class VersionSpace:
         )
 
 
-def sample_version_space(
-    problem: Problem, settings: VersionSpaceSettings | None = None, seed: int = 0
-) -> VersionSpace:
-    """The version space around the best rate in ``problem``'s log (see the module text)."""
-    s = settings or VersionSpaceSettings()
-    s.validate()
-    rng = np.random.default_rng([seed, 4242])
+def _walk(problem: Problem, seeds_u: np.ndarray, threshold: float, s, rng):
+    """Hit-and-run chains from ``seeds_u`` inside {rate <= threshold} (unit cube).
+
+    Returns the accepted states (seeds included), the evaluations made, and the proposals that
+    scored below the best rate of the seeds with their rates (a better region found on the way).
+    """
     lo, span = problem.lo, problem.hi - problem.lo
-    X, rates = problem.X, problem.rates
-    best = float(rates.min())
-    threshold = best + float(s.tolerance) + 1e-12
-    seeds_u = np.unique(((X[rates <= threshold] - lo) / span).round(12), axis=0)
     starts = seeds_u[rng.permutation(len(seeds_u))[: s.chains]]
     cur = starts[rng.integers(len(starts), size=s.chains)] if len(starts) < s.chains else starts
+    cur = cur.copy()
     samples = [seeds_u]
     evaluations = 0
-
-    def inside(U: np.ndarray) -> np.ndarray:
-        rob = problem.robustness(lo + U * span)
-        return np.atleast_1d(mcr_from_robustness(rob, problem.labels)) <= threshold
-
+    better_u, better_r = [], []
     for _ in range(s.steps):
         d = rng.normal(size=cur.shape)
         d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -145,8 +138,14 @@ def sample_version_space(
                 break
             t = rng.uniform(t_min[idx], t_max[idx])
             prop = np.clip(cur[idx] + t[:, None] * d[idx], 0.0, 1.0)
-            ok = inside(prop)
+            rob = problem.robustness(lo + prop * span)
+            rate = np.atleast_1d(mcr_from_robustness(rob, problem.labels))
+            ok = rate <= threshold
             evaluations += idx.size
+            lower = rate < threshold - float(s.tolerance) - 1e-12
+            if lower.any():
+                better_u.append(prop[lower])
+                better_r.append(rate[lower])
             cur[idx[ok]] = prop[ok]
             pending[idx[ok]] = False
             bad = idx[~ok]
@@ -154,9 +153,39 @@ def sample_version_space(
             t_min[bad] = np.where(t_bad < 0, t_bad, t_min[bad])
             t_max[bad] = np.where(t_bad >= 0, t_bad, t_max[bad])
         samples.append(cur[~pending].copy())
-    U = np.vstack(samples)
+    bu = np.vstack(better_u) if better_u else np.zeros((0, problem.k))
+    br = np.concatenate(better_r) if better_r else np.zeros(0)
+    return np.vstack(samples), evaluations, bu, br
+
+
+def sample_version_space(
+    problem: Problem, settings: VersionSpaceSettings | None = None, seed: int = 0
+) -> VersionSpace:
+    """The version space around the best rate in ``problem``'s log (see the module text).
+
+    When a chain meets a rate below the best one (the search missed a thin region), the walk
+    restarts from there with the lower best, up to ``settings.rounds`` times; the members kept
+    on the result are logged in ``problem`` (so the fit's selection may pick one).
+    """
+    s = settings or VersionSpaceSettings()
+    s.validate()
+    rng = np.random.default_rng([seed, 4242])
+    lo, span = problem.lo, problem.hi - problem.lo
+    X, rates = problem.X, problem.rates
+    best = float(rates.min())
+    seeds_u = np.unique(((X[rates <= best + s.tolerance + 1e-12] - lo) / span).round(12), axis=0)
+    evaluations = 0
+    for _ in range(s.rounds):
+        threshold = best + float(s.tolerance) + 1e-12
+        U, n_eval, bu, br = _walk(problem, seeds_u, threshold, s, rng)
+        evaluations += n_eval
+        if br.size == 0:
+            break
+        best = float(br.min())
+        seeds_u = np.unique(bu[br <= best + s.tolerance + 1e-12].round(12), axis=0)
     members = lo + U * span
     keep = members[rng.permutation(len(members))[: s.keep]]
+    problem.evaluate(keep)
     names = problem.names
     return VersionSpace(
         names=names,

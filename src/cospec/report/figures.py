@@ -129,7 +129,7 @@ def width_curve(run_dir: Path, out: Path) -> Path | None:
     for i, name in enumerate(names):
         ys = [max(w.get(name, float("nan")), 1e-6) for w in series]
         ax.plot(range(1, len(ys) + 1), ys, "o-", color=cmap(i % cmap.N), label=name, ms=4)
-    ax.axhline(s.get("stop_width_tolerance") or 0.05, color="0.4", ls="--", lw=1,
+    ax.axhline(s.get("stop_width_tolerance") or 0.03, color="0.4", ls="--", lw=1,
                label="stop tolerance")  # fmt: skip
     ax.set_yscale("log")
     ax.set_xlabel("fit of outer iteration (last: the final fit on every label)")

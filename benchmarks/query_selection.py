@@ -1,0 +1,120 @@
+"""Query selection on stored traces: version-space queries beside random labels (run by hand).
+
+The paper's traces of a case, oracle-labelled, stand in for a pool of rollouts whose labels are
+hidden until asked. Both strategies start from the paper's initial 10 + 10 and add
+``--per-round`` labels per round, fitting as the loop does (the case's search and budget, the
+gradient polish, the version space) before each round:
+
+- ``disagreement``: the pool traces chosen by ``cospec.loop.queries.select_queries`` (the
+  partition-entropy queries of the loop, no alpha sample: there is no policy here);
+- ``random``: the same number of pool traces drawn at random, the paper's way of spending
+  labels (it labels whatever the policy produced).
+
+After each round the script prints labels used, the parameter error of the fit (max absolute
+error; mean matched centre error for goal), its balanced MCR on the pool traces never
+labelled (held out) and the version-space width. The peer is ``random``; the ratio is the
+labels random needs to reach disagreement's final error (or "not reached").
+
+    .venv/bin/python benchmarks/query_selection.py --cases halfcheetah_velocity circle \\
+        --seeds 0 1 2 --rounds 5 --per-round 6
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from cospec.envs import get_case, oracle_labels
+from cospec.loop.queries import select_queries
+from cospec.mining import balanced_mcr, fit, parameter_error
+from cospec.traces import TraceSet, load_paper_traces
+
+PAPER_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "paper_initial_traces"
+
+
+def error_of(case, params: dict) -> float:
+    if case.name == "goal":
+        return parameter_error("goal", params, case.true_params)["mean_group_error"]
+    return parameter_error(None, params, case.true_params)["max_abs"]
+
+
+def run(case, pool: TraceSet, initial: np.ndarray, strategy: str, rounds: int, per_round: int,
+        seed: int) -> list[dict]:  # fmt: skip
+    known = initial.copy()
+    rng = np.random.default_rng([seed, 9])
+    template = case.template_formula()
+    out = []
+    for r in range(rounds + 1):
+        data = pool.select(known)
+        res = fit(template, data, case.bounds, method=case.fit_method, budget=case.fit_budget,
+                  n_init=case.fit_n_init, seed=1000 * seed + r, polish=True)  # fmt: skip
+        held = pool.select(~known)
+        out.append({
+            "strategy": strategy, "seed": seed, "round": r, "labels": int(known.sum()),
+            "error": error_of(case, res.params), "fit_mcr": res.mcr,
+            "held_out_mcr": float(balanced_mcr(res.formula, held)) if len(held) else None,
+            "width": res.version_space["max_width"],
+        })  # fmt: skip
+        print(json.dumps(out[-1]), flush=True)
+        if r == rounds:
+            break
+        rest = np.flatnonzero(~known)
+        if strategy == "random":
+            pick = rng.choice(rest, size=min(per_round, rest.size), replace=False)
+        else:
+            cand = pool.select(rest).with_labels(np.full(rest.size, -1))  # labels stay hidden
+            chosen = select_queries(
+                cand, np.zeros(rest.size, bool), 0, per_round, res.space, template,
+                res.formula, seed=seed * 100 + r,
+            )  # fmt: skip
+            pick = rest[chosen["queries"]]
+        known[pick] = True
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", nargs="+", default=["halfcheetah_velocity", "circle"])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--per-round", type=int, default=6)
+    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--paper-dir", type=Path, default=PAPER_DIR,
+                    help="folder of the paper's trace files (default ../shared/data/...)")  # fmt: skip
+    args = ap.parse_args()
+    rows = []
+    for name in args.cases:
+        case = get_case(name)
+        pool = load_paper_traces(args.paper_dir / f"{name}.npz")
+        pool = pool.with_labels(oracle_labels(case, pool), labeler="oracle")
+        initial = np.array([p["paper_index"] < 10 for p in pool.provenance])
+        for seed in args.seeds:
+            for strategy in ("disagreement", "random"):
+                rows += [{"case": name, **row} for row in
+                         run(case, pool, initial, strategy, args.rounds, args.per_round, seed)]  # fmt: skip
+    print()
+    print(
+        "| case | strategy | labels | error mean (worst) | held-out MCR mean (worst) | width mean |"
+    )
+    print("|---|---|---|---|---|---|")
+    for name in args.cases:
+        for strategy in ("disagreement", "random"):
+            for r in range(args.rounds + 1):
+                sel = [
+                    x for x in rows if (x["case"], x["strategy"], x["round"]) == (name, strategy, r)
+                ]
+                if not sel:
+                    continue
+                e = [x["error"] for x in sel]
+                h = [x["held_out_mcr"] for x in sel if x["held_out_mcr"] is not None]
+                print(f"| {name} | {strategy} | {sel[0]['labels']} | {np.mean(e):.4f} ({max(e):.4f}) | "
+                      f"{np.mean(h):.4f} ({max(h):.4f}) | {np.mean([x['width'] for x in sel]):.4f} |")  # fmt: skip
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
