@@ -295,10 +295,12 @@ def test_cli_fit_with_explicit_template(tmp_path: Path, capsys) -> None:
     path = circle_set(n=40).save(tmp_path / "t.npz")
     out = tmp_path / "fit.json"
     args = ["fit", "--traces", str(path), "--template", CIRCLE, "--bound", "x_neg=-2:0",
-            "--bound", "x_pos=0:2", "--budget", "8", "--n-init", "6", "--out", str(out), "--json"]  # fmt: skip
+            "--bound", "x_pos=0:2", "--budget", "8", "--n-init", "6", "--out", str(out), "--json",
+            "--polish"]  # fmt: skip
     assert main(args) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed["budget"] == 8 and set(printed["params"]) == {"x_neg", "x_pos"}
+    assert printed["polished"] and set(printed["version_space"]["width"]) == {"x_neg", "x_pos"}
     assert FitResult.load(out).params == printed["params"]
     assert main(["fit", "--traces", str(path), "--template", CIRCLE, "--bound", "x_neg=-2"]) == 2
     assert "NAME=LO:HI" in capsys.readouterr().err
@@ -316,6 +318,7 @@ def test_cli_fit_case_on_paper_traces(capsys) -> None:
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "u_max" in out and "(true  3.2096)" in out and "objective" in out
+    assert "version space [" in out
     assert main(["fit", "--case", "halfcheetah_velocity", "--traces", f]) == 2
     assert "load_paper_traces" in capsys.readouterr().err
     assert main(["fit", "--traces", f, "--paper"]) == 2

@@ -37,6 +37,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--method", choices=("bo", "bo_blocks", "random"), default="bo")
     p.add_argument(
+        "--polish",
+        action="store_true",
+        help="after the search, a gradient polish of a smoothed rate (docs/mining.md)",
+    )
+    p.add_argument(
         "--tiebreak",
         choices=("margin", "tight", "none"),
         help="rule among equally good evaluations (default: fit's, see docs/mining.md)",
@@ -110,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
         budget=budget,
         n_init=n_init,
         seed=args.seed,
+        polish=args.polish,
         **({"tiebreak": args.tiebreak} if args.tiebreak else {}),
         progress=not args.no_progress and sys.stderr.isatty(),
     )
@@ -126,11 +132,15 @@ def run(args: argparse.Namespace) -> int:
         line = f"  {name:>10} = {v: .4f}"
         if case is not None and not args.template and name in (case.true_params or {}):
             line += f"   (true {case.true_params[name]: .4f})"
+        if result.version_space:
+            vs = result.version_space
+            line += f"   version space [{vs['lo'][name]:.4f}, {vs['hi'][name]:.4f}]"
         print(line)
     t = result.timing
     print(
         f"time     {result.wall_time_s:.1f} s: objective {t.get('objective_s', 0):.1f} s, "
-        f"BO machinery {t.get('model_s', 0):.1f} s; {result.budget} evaluations "
+        f"BO machinery {t.get('model_s', 0):.1f} s, polish {t.get('polish_s', 0):.1f} s, "
+        f"version space {t.get('version_space_s', 0):.1f} s; {result.budget} search evaluations "
         f"({result.n_init} initial)"
     )
     if args.out:
