@@ -24,8 +24,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "run",
         help="learn a safe policy and the specification's parameters together",
         description="Run Algorithm 1 of the paper on a case: fit the pSTL template to the "
-        "labelled traces, train TD3-Lagrangian under it, label its rollouts, repeat until "
-        "alpha >= delta; then train the two baselines and write summary.json and a report.",
+        "labelled traces, train TD3-Lagrangian under it, ask about the rollouts that would "
+        "change the fit (and a random sample for alpha), repeat until alpha >= delta and the "
+        "parameters are pinned down (or the label budget is spent); then train the two "
+        "baselines and write summary.json and a report. --paper-rules: the paper's loop.",
     )
     p.add_argument("case", nargs="?", help="circle, goal, halfcheetah_velocity, or a case .yaml")
     p.add_argument("--preset", choices=("quick", "standard", "paper"), default="quick",
