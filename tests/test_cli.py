@@ -58,6 +58,10 @@ def test_stl_eval_on_the_paper_traces(capsys):
         (["run", "nonexistent"], "unknown case 'nonexistent'; known cases: circle"),
         (["run"], "give a CASE"),
         (["run", "circle", "--resume", "{tmp}"], "holds no run"),
+        (["run", "circle", "--paper-rules", "--queries", "disagreement"],
+         "--paper-rules contradicts --queries"),
+        (["run", "circle", "--n-queries", "0"], "n_queries must be a positive integer"),
+        (["run", "circle", "--label-budget", "0"], "label_budget must be a positive integer"),
     ],
 )  # fmt: skip
 def test_bad_input_gets_one_clear_line(tmp_path, capsys, argv, message):
