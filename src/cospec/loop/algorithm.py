@@ -252,6 +252,9 @@ class Run:
             room = len(pool) if s.label_budget is None else max(0, s.label_budget - labels_so_far)
             n_alpha = min(s.alpha_sample, room)
             n_q = min(s.n_queries, room - n_alpha)
+            width = fit.version_space["max_width"] if fit.version_space else float("inf")
+            if s.stop_rule == "spec" and width <= s.stop_width:
+                n_q = 0  # the labels already pin the parameters down: only alpha is left
             own = np.array([p.get("action_noise", 0.0) == 0.0 for p in pool.provenance])
             chosen = select_queries(
                 pool, own, max(n_alpha, 1), n_q, fit.space, self.template, fit.formula,

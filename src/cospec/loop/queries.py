@@ -15,6 +15,9 @@ towards the edges of what the policy keeps safe. The person labels
   rather than several times at its middle. Equal picks go to the trace nearest the fitted
   boundary (smallest |robustness| under the fitted parameters).
 
+Under the specification stop rule, an iteration whose fit is already narrower than
+``stop_width`` asks no queries: only the alpha sample is left to learn.
+
 ``queries="all"`` is the paper's rule: ``rollouts`` deterministic rollouts, every one labelled,
 alpha over all of them.
 
