@@ -163,7 +163,7 @@ def test_query_selection_loop_resumes_and_stops_on_the_label_budget(tmp_path):
     sample, interrupted while labelling iteration 2, resumed, stopped by the label budget."""
     out = tmp_path / "run"
     s = dict(alpha_sample=2, n_queries=2, pool_factor=2, pool_noise=[0.5], max_iterations=3,
-             label_budget=6 + 4 + 4)  # fmt: skip
+             label_budget=6 + 4 + 4, stop_width=1e-9)  # fmt: skip (a width never reached)
     first = CountingLabeler(interrupt_at=2)
     with pytest.raises(KeyboardInterrupt):
         run(tiny_settings(**s), out, labeler=first, progress=False, log=lambda m: None)
