@@ -160,10 +160,11 @@ def test_two_iterations_interrupted_then_resumed(tmp_path):
 @pytest.mark.slow
 def test_query_selection_loop_resumes_and_stops_on_the_label_budget(tmp_path):
     """cospec's loop: a pool with noisy rollouts, version-space queries plus a random alpha
-    sample, interrupted while labelling iteration 2, resumed, stopped by the label budget."""
+    sample, interrupted while labelling iteration 2, resumed, stopped by the label budget.
+    (stop_width is one no fit reaches, so every iteration asks its queries.)"""
     out = tmp_path / "run"
     s = dict(alpha_sample=2, n_queries=2, pool_factor=2, pool_noise=[0.5], max_iterations=3,
-             label_budget=6 + 4 + 4, stop_width=1e-9)  # fmt: skip (a width never reached)
+             label_budget=6 + 4 + 4, stop_width=1e-9)  # fmt: skip
     first = CountingLabeler(interrupt_at=2)
     with pytest.raises(KeyboardInterrupt):
         run(tiny_settings(**s), out, labeler=first, progress=False, log=lambda m: None)
