@@ -132,6 +132,7 @@ def width_curve(run_dir: Path, out: Path) -> Path | None:
     ax.axhline(s.get("stop_width_tolerance") or 0.03, color="0.4", ls="--", lw=1,
                label="stop tolerance")  # fmt: skip
     ax.set_yscale("log")
+    ax.set_xticks(range(1, len(series) + 1))
     ax.set_xlabel("fit of outer iteration (last: the final fit on every label)")
     ax.set_ylabel("version-space width (max - min)")
     ax.set_title("How far the labels leave each parameter open")
