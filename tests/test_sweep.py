@@ -231,12 +231,14 @@ def test_run_options_become_the_settings_of_each_run(tiny_case):
 
 @pytest.mark.slow
 def test_a_failing_run_is_named_and_not_retried(tmp_path, capsys):
-    # every initial trace safe: the run stops at once with "nothing to learn" (a ConfigError)
+    # every initial trace safe: under the paper's stop rule (alpha alone) the run stops at once
+    # with "nothing to learn" (a ConfigError); cospec's rule would go on to pin the spec down
     case = tmp_path / "all_safe.yaml"
     case.write_text(TINY_CHEETAH.replace("name: tiny_cheetah", "name: all_safe")
                     .replace("n_initial_unsafe: 3", "n_initial_unsafe: 0"))  # fmt: skip
     out = tmp_path / "sweep"
-    assert main(["sweep", str(case), "--seeds", "0", "--out", str(out), *SWEEP_ARGS]) == 2
+    args = ["sweep", str(case), "--seeds", "0", "--out", str(out), "--paper-rules", *SWEEP_ARGS]
+    assert main(args) == 2
     err = capsys.readouterr().err
     assert "1 run(s) failed (all_safe-s0)" in err and "logs" in err
     status = SweepDir(out).read_status("all_safe-s0")

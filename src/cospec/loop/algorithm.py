@@ -311,7 +311,7 @@ class Run:
         n = len(records)
         alpha = records[-1]["alpha"] if records else dataset.safe_fraction
         if fit is None:
-            if s.stop_rule == "paper" and n and alpha >= s.delta:
+            if s.stop_rule == "paper" and alpha >= s.delta:  # Algorithm 1: while alpha < delta
                 return "alpha", (
                     f"converged: alpha {alpha:.2f} >= delta {s.delta:.2f} after {n} iteration(s)"
                 )
