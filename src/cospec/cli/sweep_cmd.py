@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from cospec.cli.run_cmd import add_run_options
@@ -41,8 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "updates, so 0 packs one run per torch thread on a small machine)")  # fmt: skip
     p.add_argument("--gpus-per-run", type=float, default=None, metavar="F",
                    help="GPU share each run declares (a fraction lets runs share a GPU); "
-                        "default: 1 for runs on CUDA, else 0. cospec has no device setting "
-                        "yet, so runs train on the CPU whatever they reserve")  # fmt: skip
+                        "default: 1 for runs with --device cuda, else 0. A run trains on the GPU "
+                        "Ray gives it when its device is cuda or auto")  # fmt: skip
     p.add_argument("--max-retries", type=int, default=3, metavar="N",
                    help="times Ray retries a run whose worker died (default 3)")  # fmt: skip
     add_run_options(p)
@@ -74,9 +73,6 @@ def sweep_command(args: argparse.Namespace) -> int:
 
     runs = plan_sweep(out, cases, seeds, lambda ref, seed: settings_from_args(args, ref, seed),
                       resources)  # fmt: skip
-    if args.gpus_per_run:
-        print("note: --gpus-per-run reserves GPU shares, but cospec has no device setting yet: "
-              "the runs train on the CPU", file=sys.stderr)  # fmt: skip
     options = {k: str(v) if isinstance(v, Path) else v
                for k, v in vars(args).items() if k != "func"}  # fmt: skip
     write_plan(out, runs, options)

@@ -53,8 +53,9 @@ def run_resources(rl_config: Any, env_cpus: float = 1.0, gpus: float | None = No
     GPU share.
 
     ``gpus`` None: one GPU when the run's config trains on CUDA (a ``device`` field starting
-    with ``cuda``), none otherwise; a fraction lets several small runs share one GPU. cospec has
-    no device setting yet, so today a run trains on the CPU whatever share it reserves.
+    with ``cuda``), none otherwise; a fraction lets several small runs share one GPU. Ray shows a
+    task only the GPUs it declared, so a run on ``device="auto"`` trains on its share, or on the
+    CPU when it declared none.
     """
     if env_cpus < 0:
         raise ConfigError(f"--env-cpus must be >= 0, got {env_cpus}")
