@@ -20,17 +20,26 @@ BoTorch and torch are imported only when :func:`bo_minimize` runs.
 
 from __future__ import annotations
 
+import contextlib
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-# linear_operator (under gpytorch) still decorates with torch.jit.script when imported; its
-# deprecation notice says nothing to a cospec user, so BoTorch's imports below hide just that one
-_JIT_NOTICE = r".*torch\.jit\.script.* is deprecated"
+
+@contextlib.contextmanager
+def _botorch_imports() -> Iterator[None]:
+    """Hide linear_operator's torch.jit.script deprecation notice (it is printed when gpytorch is
+    first imported and says nothing to a cospec user); every other warning passes."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings(
+            "ignore", message=r".*torch\.jit\.script.* is deprecated", category=FutureWarning
+        )
+        yield
+
 
 __all__ = [
     "BOSettings",
@@ -198,8 +207,7 @@ def fit_gp(U: np.ndarray, yz: np.ndarray, state: Any, refit: bool, s: BOSettings
     ``state``: the previous model's hyper-parameters (or None); ``refit``: re-optimise them
     (warm-started from ``state``). Returns the model (in eval mode) and its state.
     """
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=_JIT_NOTICE, category=FutureWarning)
+    with _botorch_imports():
         import torch
         from botorch.fit import fit_gpytorch_mll
         from botorch.models import SingleTaskGP
@@ -227,8 +235,7 @@ def fit_gp(U: np.ndarray, yz: np.ndarray, state: Any, refit: bool, s: BOSettings
 
 def log_expected_improvement(model: Any, best_f: float) -> Any:
     """Acquisition step: BoTorch's ``LogExpectedImprovement`` over the incumbent ``best_f``."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=_JIT_NOTICE, category=FutureWarning)
+    with _botorch_imports():
         from botorch.acquisition import LogExpectedImprovement
 
     return LogExpectedImprovement(model, best_f=best_f)
@@ -236,8 +243,7 @@ def log_expected_improvement(model: Any, best_f: float) -> Any:
 
 def optimize_acquisition(acq: Any, box: tuple[np.ndarray, np.ndarray], s: BOSettings, seed: int):
     """Optimiser step: ``optimize_acqf`` (multi-start L-BFGS) over ``box``; a (k,) point back."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=_JIT_NOTICE, category=FutureWarning)
+    with _botorch_imports():
         import torch
         from botorch.optim import optimize_acqf
 

@@ -160,17 +160,18 @@ def run_polish(
     phase: list[str] = []
     inc_u, inc_key = None, (np.inf, -np.inf)
 
-    def better(a, b) -> bool:
-        return a[0] < b[0] or (a[0] == b[0] and a[1] > b[1])
-
-    for start in np.atleast_2d(starts):
-        u = (start - lo) / span
-        temps = _temperatures(problem, u, s.t_start, s.t_end, s.steps)
+    def descend_from(u: np.ndarray, t_start: float, steps: int, name: str) -> None:
+        """Polish from ``u``, log the result's exact rate, and keep it if it beats the best."""
+        nonlocal inc_u, inc_key
+        temps = _temperatures(problem, u, t_start, s.t_end, steps)
         bu, bkey = _descend(problem, u, temps, s)
         problem.evaluate(lo + bu[None] * span)
-        phase.append("polish")
-        if better(bkey, inc_key):
+        phase.append(name)
+        if bkey[0] < inc_key[0] or (bkey[0] == inc_key[0] and bkey[1] > inc_key[1]):
             inc_u, inc_key = bu, bkey
+
+    for start in np.atleast_2d(starts):
+        descend_from((start - lo) / span, s.t_start, s.steps, "polish")
     blocks = blocks or [[j] for j in range(k)]
     for _ in range(s.hops):
         if inc_u is None or inc_key[0] == 0.0:
@@ -184,11 +185,5 @@ def run_polish(
         rates = np.atleast_1d(
             mcr_from_robustness(problem.robustness(lo + C * span), problem.labels)
         )
-        u = C[int(np.argmin(rates))]
-        temps = _temperatures(problem, u, s.hop_t_start, s.t_end, s.hop_steps)
-        bu, bkey = _descend(problem, u, temps, s)
-        problem.evaluate(lo + bu[None] * span)
-        phase.append("polish-hop")
-        if better(bkey, inc_key):
-            inc_u, inc_key = bu, bkey
+        descend_from(C[int(np.argmin(rates))], s.hop_t_start, s.hop_steps, "polish-hop")
     return SearchRun(phase=phase, timing={"polish_s": time.perf_counter() - t0})

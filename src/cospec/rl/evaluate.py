@@ -93,6 +93,8 @@ def _run_episodes(
 ):
     """Signals, returns, lengths, env costs, frames and seeds of ``n_episodes`` episodes."""
     base = EVAL_SEED_BASE + agent.total_steps if seed is None else int(seed)
+    low, high = np.asarray(agent.act_low), np.asarray(agent.act_high)
+    span = high - low
     signals_per_ep, returns, lengths, env_costs, frames, seeds = [], [], [], [], [], []
     for i in range(n_episodes):
         ep_seed = base + i
@@ -107,10 +109,8 @@ def _run_episodes(
         while not done:
             action = agent.act(obs)
             if noise_rng is not None:
-                low, high = np.asarray(agent.act_low), np.asarray(agent.act_high)
                 jitter = noise_rng.normal(0.0, action_noise, size=np.shape(action))
-                action = np.clip(action + jitter * (high - low) / 2.0, low, high)
-                action = action.astype(np.float32)
+                action = np.clip(action + jitter * span / 2.0, low, high).astype(np.float32)
             obs, reward, terminated, truncated, info = env.step(action)
             t += 1
             ret += float(reward)
