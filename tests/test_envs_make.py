@@ -143,3 +143,22 @@ def test_vector_env_stacks_signals():
     venv.close()
     with pytest.raises(ConfigError, match="mode"):
         make_vector("circle", mode="threads")
+
+
+def test_observe_signals_appends_the_signals_and_changes_nothing_else():
+    plain = make("circle", seed=2, episode_length=20)
+    seen = make("circle", seed=2, episode_length=20, observe_signals=True)
+    assert seen.observation_space.shape == (30,)
+    assert np.isinf(seen.observation_space.high[-2:]).all()
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(20, 2))
+    obs_p, sig_p, cost_p, _ = _rollout(plain, actions)
+    obs_s, sig_s, cost_s, _ = _rollout(seen, actions)
+    # the same episode: the observation gains the signals as its last two entries
+    assert np.array_equal(obs_s[:, :28], obs_p)
+    assert np.array_equal(obs_s[:, 28:], sig_p)
+    assert np.array_equal(sig_s, sig_p) and np.array_equal(cost_s, cost_p)
+    venv = make_vector("halfcheetah_velocity", num_envs=2, episode_length=5, observe_signals=True)
+    obs, info = venv.reset()
+    assert obs.shape == (2, 19) and np.array_equal(obs[:, 17:], info["signal"])
+    for env in (plain, seen, venv):
+        env.close()

@@ -102,6 +102,8 @@ def test_bad_config_names_the_field():
         TD3Config().replace(nosuch=1)
     with pytest.raises(ConfigError, match="preset"):
         preset("fast")
+    with pytest.raises(ConfigError, match="observe_signals"):
+        TD3Config(observe_signals="yes")
     assert TD3Config.from_dict(tiny().to_dict()) == tiny()
 
 
@@ -352,6 +354,20 @@ def test_train_on_a_case_and_evaluate_through_its_env():
     assert res.traces.traces.shape == (1, case.episode_length + 1, len(case.signals))
     assert set(res.costs) == {"true"} and res.env_costs.shape == (1,)
     assert res.frames[0].shape[0] == 3 and res.frames[0].dtype == np.uint8  # t = 0, 500, 1000
+
+
+def test_an_agent_that_observes_its_signals_trains_evaluates_and_keeps_the_setting(tmp_path):
+    agent = train(
+        "halfcheetah_velocity", "G(not(v_x > 1.0))", 120, tiny(observe_signals=True),
+        progress=False, out_dir=tmp_path,
+    )  # fmt: skip
+    assert agent.obs_dim == 17 + 2  # the observation ends with v_x and x
+    res = agent.evaluate(1, seed=0)  # evaluate builds its own env: it must observe them too
+    assert res.traces.traces.shape[0] == 1
+    again = Agent.load(tmp_path / "checkpoint.pt")
+    assert again.config.observe_signals and again.obs_dim == 19
+    with pytest.raises(ConfigError, match="observe_signals"):
+        again.apply_config(again.config.replace(observe_signals=False))
 
 
 def test_cli_trains_resumes_and_reports(tmp_path, capsys):

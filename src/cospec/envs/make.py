@@ -59,6 +59,7 @@ def make(
     case: str | os.PathLike[str] | Case,
     seed: int | None = 0,
     fast_reset: bool = True,
+    observe_signals: bool = False,
     **overrides: Any,
 ) -> gymnasium.Env:
     """The case's environment: a ``gymnasium.Env`` with the 5-tuple API.
@@ -67,6 +68,8 @@ def make(
     ``info["env_cost"]`` with every step; episodes truncate at ``case.episode_length``. The
     first ``reset()`` without a seed uses ``seed``. ``fast_reset`` reuses the compiled MuJoCo
     model of navigation envs (bit-identical to stock; no effect on other envs).
+    ``observe_signals`` appends the signals to the observation
+    (:class:`cospec.envs.wrappers.SignalObservation`).
 
     ``overrides``: ``episode_length`` and the constructor arguments in :data:`ENV_KWARGS`
     (``render_mode="rgb_array"``, ``width``, ``height``, ...). Case options such as the goal's
@@ -93,7 +96,7 @@ def make(
     gymnasium = import_quietly("gymnasium")
 
     from cospec.envs.signals import SignalReader
-    from cospec.envs.wrappers import CaseEnv
+    from cospec.envs.wrappers import CaseEnv, SignalObservation
 
     reader = SignalReader(case.signals, case.signal_sources, case.reset_sources)
     base = _make_base(case.env_id, episode_length, env_kwargs)
@@ -109,6 +112,8 @@ def make(
         stats = fr.install(base)
     env = CaseEnv(base, reader, seed=seed, case=case)
     env.fast_reset_stats = stats
+    if observe_signals:
+        env = SignalObservation(env)
     return gymnasium.wrappers.TimeLimit(env, max_episode_steps=episode_length)
 
 
@@ -118,6 +123,7 @@ def make_vector(
     seed: int = 0,
     mode: str = DEFAULT_VECTOR_MODE,
     fast_reset: bool = True,
+    observe_signals: bool = False,
     **overrides: Any,
 ) -> gymnasium.vector.VectorEnv:
     """``num_envs`` copies of the case's env (seeds ``seed``, ``seed + 1``, ...) as one vector env.
@@ -131,7 +137,14 @@ def make_vector(
     if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
         raise ConfigError(f"num_envs must be a positive integer, got {num_envs!r}")
     fns = [
-        functools.partial(make, case, seed=seed + i, fast_reset=fast_reset, **overrides)
+        functools.partial(
+            make,
+            case,
+            seed=seed + i,
+            fast_reset=fast_reset,
+            observe_signals=observe_signals,
+            **overrides,
+        )
         for i in range(num_envs)
     ]
     if mode == "sync":

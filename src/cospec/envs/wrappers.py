@@ -14,7 +14,7 @@ from cospec.envs.signals import SignalReader
 
 gymnasium = import_quietly("gymnasium")
 
-__all__ = ["CaseEnv", "StackedSignals"]
+__all__ = ["CaseEnv", "SignalObservation", "StackedSignals"]
 
 
 class CaseEnv(gymnasium.Wrapper):
@@ -68,6 +68,44 @@ class CaseEnv(gymnasium.Wrapper):
         info["env_cost"] = float(cost)
         info["signal"] = self.reader.at_step(self._root, info)
         return obs, float(reward), bool(terminated), bool(truncated), info
+
+
+class SignalObservation(gymnasium.Wrapper):
+    """Appends ``info["signal"]`` (the case's signals, e.g. the agent's x and y) to the observation.
+
+    Wear it over :class:`CaseEnv`. The learned formula is a function of the signals, so with them
+    in the observation the training cost is a function of the observation: its critic no longer
+    has to infer the agent's position from lidar bins. The traces and costs are unchanged.
+    """
+
+    def __init__(self, env: gymnasium.Env) -> None:
+        super().__init__(env)
+        n = len(getattr(env, "signal_names", ()) or ())
+        if n == 0:
+            raise ValueError("SignalObservation wraps an env with signal names (a CaseEnv)")
+        space = env.observation_space
+        if len(space.shape) != 1:
+            raise ValueError(f"SignalObservation needs a flat observation, got shape {space.shape}")
+        self._dtype = space.dtype
+        unbounded = np.full(n, np.inf)
+        self.observation_space = gymnasium.spaces.Box(
+            np.concatenate([space.low, -unbounded]).astype(space.dtype),
+            np.concatenate([space.high, unbounded]).astype(space.dtype),
+            dtype=space.dtype,
+        )
+
+    def _join(self, obs: Any, info: dict[str, Any]) -> np.ndarray:
+        return np.concatenate([np.asarray(obs), info["signal"]]).astype(self._dtype, copy=False)
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        """Reset; the observation ends with the initial signals."""
+        obs, info = self.env.reset(**kwargs)
+        return self._join(obs, info), info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """One step; the observation ends with the step's signals."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return self._join(obs, info), reward, terminated, truncated, info
 
 
 class StackedSignals(gymnasium.vector.VectorEnvWrapper):

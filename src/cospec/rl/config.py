@@ -63,6 +63,7 @@ class TD3Config:
     num_envs: int = 1  # envs stepped together in one process, one batched actor call per step
     updates_per_step: float = 1.0  # gradient updates per env step (x update_every per round)
     fused_critics: str = "auto"  # Q1, Q2, Q_c as one batched ensemble: auto (GPU) | on | off
+    observe_signals: bool = False  # append the case's signals (e.g. x, y) to the observation
     extra: dict[str, Any] = field(default_factory=dict)  # free notes kept with the config
 
     def __post_init__(self) -> None:
@@ -141,6 +142,9 @@ class TD3Config:
             raise ConfigError(
                 f"pid_integral_clip must be > 0 or None, got {self.pid_integral_clip}"
             )
+        for name in ("observe_signals", "actor_uses_min_q"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.lambda_max is not None and self.lambda_max < self.lambda_init:
             raise ConfigError(f"lambda_max ({self.lambda_max}) is below lambda_init")
 

@@ -66,6 +66,7 @@ def _render_env(agent: Any) -> Any:
     return make(
         agent.case,
         seed=agent.seed,
+        observe_signals=agent.config.observe_signals,
         render_mode="rgb_array",
         width=RENDER_SIZE,
         height=RENDER_SIZE,
@@ -85,7 +86,7 @@ def _eval_env(agent: Any, render: bool, env: Any) -> tuple[Any, bool]:
         return _render_env(agent), True
     from cospec.envs import make
 
-    return make(agent.case, seed=agent.seed), True
+    return make(agent.case, seed=agent.seed, observe_signals=agent.config.observe_signals), True
 
 
 def _run_episodes(

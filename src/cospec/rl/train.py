@@ -123,8 +123,10 @@ def train(
     if agent is None and config is None:
         raise ConfigError("config is required when no agent is given")
     seed = int(seed)
-    n_envs = (config or agent.config).num_envs
-    envs, case = make_envs(case_or_env, n_envs, seed if agent is None else agent.seed)
+    wanted = config or agent.config
+    envs, case = make_envs(
+        case_or_env, wanted.num_envs, seed if agent is None else agent.seed, wanted.observe_signals
+    )
     if agent is None:
         agent = new_agent(envs[0], case, formula, config, seed, ref=case_ref(case_or_env, case))
     else:
@@ -167,9 +169,11 @@ def train(
     return collector.run(int(steps), progress=progress)
 
 
-def make_envs(case_or_env: Any, n: int, seed: int) -> tuple[list[Any], Any]:
+def make_envs(
+    case_or_env: Any, n: int, seed: int, observe_signals: bool = False
+) -> tuple[list[Any], Any]:
     """``n`` training envs and the case (or None): from a case name or Case, or the given env
-    (or list of ``n`` envs)."""
+    (or list of ``n`` envs); ``observe_signals`` applies to the envs made here."""
     if isinstance(case_or_env, (list, tuple)):
         envs = list(case_or_env)
         if len(envs) != n or not all(_is_env(e) for e in envs):
@@ -179,5 +183,6 @@ def make_envs(case_or_env: Any, n: int, seed: int) -> tuple[list[Any], Any]:
         if n != 1:
             raise ConfigError(f"num_envs is {n}: pass a case (or a list of {n} envs), not one env")
         return [case_or_env], None
-    env, case = make_env(case_or_env, seed=seed)
-    return [env] + [make_env(case, seed=seed + i)[0] for i in range(1, n)], case
+    env, case = make_env(case_or_env, seed=seed, observe_signals=observe_signals)
+    rest = [make_env(case, seed=seed + i, observe_signals=observe_signals)[0] for i in range(1, n)]
+    return [env] + rest, case
