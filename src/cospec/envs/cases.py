@@ -65,7 +65,11 @@ _CIRCLE_COST = {
     # the circle's reward is ~0.1 per step against a cost of 1: lambda lives on a smaller scale
     "pid_kp": 0.002,
     "pid_ki": 4e-5,
-    "lambda_max": 2.0,
+    # above ~0.9 the point stops (return ~1, safe); at 0.1-0.5 it circles inside the band
+    "lambda_max": 0.5,
+    # the formula is about x: with x in its observation the point keeps to the band (measured
+    # in docs/rl.md: 0 violations and a return of 30-38 where the lidar-only point stopped)
+    "observe_signals": True,
     # constrained from the start the point never learns to move (lambda 111 at cost 0 after
     # 110k steps with the paper's multiplier); 30k unconstrained steps teach it to circle first
     "lambda_warmup_steps": 30_000,
