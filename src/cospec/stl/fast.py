@@ -11,10 +11,9 @@ the whole signal where it can; a node type without a rule falls back to the defi
   (``min_t sqrt(q_t) = sqrt(min_t q_t)``).
 - An expression mixing parameters and signals, like ``(x - cx)**2 + (y - cy)**2``, is expanded
   into parameter coefficients times signal features. One matrix product ranks the steps of
-  every trace for every parameter vector, and the original expression is recomputed at the
-  step ranked first. The expansion rounds differently from the original expression, so two
-  steps whose values differ by about 1e-16 relative could be ranked the wrong way round; no
-  test or benchmark has met such a tie.
+  every trace for every parameter vector; the original expression is then evaluated on every
+  block of steps whose ranked value comes within a bound on the rounding error of the best,
+  so near-ties are settled by the original expression and the result is exact.
 """
 
 from __future__ import annotations
@@ -413,45 +412,161 @@ def _prefetch_separable(children, ctx: Context, op: str) -> None:
             key = (tuple(feat for _, feat in terms), core[1])
             groups.setdefault(key, {})[core[0]] = terms
     for (_, core_op), members in groups.items():
-        if len(members) > 1:
-            items = list(members.items())
-            per = max(1, CHUNK_ELEMENTS // max(1, ctx.M * ctx.N * ctx.T))
-            for i in range(0, len(items), per):
-                _reduce_separable(items[i : i + per], ctx, core_op)
+        if len(members) > 1:  # the product is computed a few traces at a time (``_rank``)
+            _reduce_separable(list(members.items()), ctx, core_op)
+
+
+def _rounding(K: int) -> float:
+    """Relative bound, against ``_abs_bound``, on how far the float32 ranking of ``K`` terms can
+    be from the expression's value (each coefficient and feature rounded to float32, ``K``
+    products, ``K - 1`` additions), plus the float64 rounding of the original expression."""
+    return (K + 4) * 2.0**-24 + 2.0**-40
+
+
+# Elements of the ranking product computed at a time (float32: 1 MiB, inside L2).
+RANK_CHUNK = 1 << 18
+# Absolute allowance for float32 underflow (values below float32's smallest normal number).
+UNDERFLOW = 2.0**-120
+# Beyond this bound float32 could overflow: every step is evaluated.
+RANK_LIMIT = 1e36
 
 
 def _reduce_separable(items, ctx: Context, op: str):
     """min or max over time of parameter-and-signal expressions sharing their features.
 
-    ``items``: (expression, terms) pairs. The arg-min over time is found with one matrix product
-    of the coefficients (G*M, K) by the features (K, N*T); each value is then recomputed from the
-    original expression at that step, so it is the number a plain evaluation gives there.
-    Results are cached for ``reduce_expr``; the first item's is returned.
+    ``items``: (expression, terms) pairs. A float32 matrix product of the coefficients
+    (G*M, K) by the features (K, N*T) ranks the steps of every trace for every parameter vector.
+    The ranking differs from the expression's value (less the constant term it drops) by at
+    most ``_rounding(K) * _abs_bound``, and so does the expression as numpy computes it, so a
+    step ranked worse than the best by more than twice that cannot hold the min (max). The
+    original expression is evaluated at the best-ranked step and, where others come that close,
+    at those steps too: the result is the number a plain evaluation gives. Results are cached
+    for ``reduce_expr``; the first item's is returned.
     """
-    M, N, T = ctx.M, ctx.N, ctx.T
+    M, N = ctx.M, ctx.N
     features = tuple(feat for _, feat in items[0][1])
-    coefs = np.empty((len(items) * M, len(features)))
-    for g, (_, terms) in enumerate(items):
+    K = len(features)
+    sign = 1.0 if op == "min" else -1.0  # rank by argmin in both cases
+    coefs = np.empty((len(items) * M, K))
+    reach = np.empty((len(items) * M, N))  # how much worse than the best a step may rank
+    for g, (e, terms) in enumerate(items):
+        rows = slice(g * M, (g + 1) * M)
         for k, (coef, _) in enumerate(terms):
-            rows = slice(g * M, (g + 1) * M)
             if coef is None:
-                coefs[rows, k] = 1.0
+                coefs[rows, k] = sign
             else:
-                coefs[rows, k] = np.broadcast_to(np.asarray(eval_expr(coef, ctx)).reshape(-1), (M,))
-    key = ("features", features)
-    feats = ctx.cache.get(key)
-    if feats is None:  # shared by every expression with the same features (e.g. each hazard)
-        feats = np.empty((len(features), N * T))
-        for k, feat in enumerate(features):
-            feats[k] = np.broadcast_to(eval_expr(feat, ctx), (1, N, T)).reshape(-1)
-        ctx.cache[key] = feats
-    approx = (coefs @ feats).reshape(len(items) * M, N, T)
-    if ctx.valid is not None:
-        approx[:, ~ctx.valid] = _FILL[op]
-    idx = approx.argmin(axis=-1) if op == "min" else approx.argmax(axis=-1)
+                value = np.broadcast_to(np.asarray(eval_expr(coef, ctx)).reshape(-1), (M,))
+                coefs[rows, k] = sign * value
+        bound = _abs_bound(e, ctx)
+        reach[rows] = 2.0 * (_rounding(K) * bound + K * UNDERFLOW)
+        reach[rows][~(reach[rows] < RANK_LIMIT)] = INF  # overflow or NaN: every step
+    idx, near = _rank(coefs.astype(np.float32), features, reach, ctx)
     traces = np.arange(N)[None, :]
+    ufunc = np.minimum if op == "min" else np.maximum
     for g, (e, _) in enumerate(items):
-        picked = ctx.columns[:, 0, traces, idx[g * M : (g + 1) * M]][..., None]  # (S, M, N, 1)
+        rows = slice(g * M, (g + 1) * M)
+        picked = ctx.columns[:, 0, traces, idx[rows]][..., None]  # (S, M, N, 1)
         exact = eval_expr(e, Context(picked, ctx.P, ctx.param_index, None))
-        ctx.cache[("expr", e, op)] = np.broadcast_to(exact, (M, N, 1))[..., 0]
+        exact = np.array(np.broadcast_to(exact, (M, N, 1))[..., 0])
+        row, n, t = (part[near[0] // M == g] for part in near)
+        if len(row):
+            m = row - g * M
+            samples = ctx.columns[:, 0, n, t][:, :, None, None]  # (S, E, 1, 1)
+            values = eval_expr(e, Context(samples, ctx.P[m], ctx.param_index, None))
+            values = np.broadcast_to(values, (len(m), 1, 1))[:, 0, 0]
+            pair = m * N + n
+            first = np.flatnonzero(np.r_[True, pair[1:] != pair[:-1]])
+            flat = exact.reshape(-1)
+            flat[pair[first]] = ufunc(flat[pair[first]], ufunc.reduceat(values, first))
+        ctx.cache[("expr", e, op)] = exact
     return ctx.cache[("expr", items[0][0], op)]
+
+
+def _rank(coefs, features, reach, ctx: Context):
+    """Rank the valid steps of each trace by each row of ``coefs @ features``, a few traces at
+    a time so that the features and the product stay in cache.
+
+    Returns the best step of each (row, trace) (rows, N), and the (row, trace, step) index
+    arrays of every other valid step ranked within ``reach`` (rows, N) of the best (an
+    infinite or NaN ranking reaches every step), ordered by row then trace.
+    """
+    N, T = ctx.N, ctx.T
+    R, K = coefs.shape
+    idx = np.empty((R, N), dtype=np.intp)
+    near = []
+    per = max(1, RANK_CHUNK // (max(R, K) * T))
+    feats = np.empty((K, per * T), dtype=np.float32)
+    for n0 in range(0, N, per):
+        n1 = min(N, n0 + per)
+        valid = None if ctx.valid is None else ctx.valid[n0:n1]
+        sub = Context(ctx.columns[:, :, n0:n1], None, ctx.param_index, valid)
+        for k, feat in enumerate(features):
+            value = np.broadcast_to(eval_expr(feat, sub), (1, n1 - n0, T))
+            feats[k, : (n1 - n0) * T] = value.reshape(-1)
+        rank = (coefs @ feats[:, : (n1 - n0) * T]).reshape(R, n1 - n0, T)
+        if valid is not None:
+            rank[:, ~valid] = INF
+        first = rank.argmin(axis=-1)[..., None]
+        limit = np.take_along_axis(rank, first, axis=-1)[..., 0] + reach[:, n0:n1]
+        np.put_along_axis(rank, first, INF, axis=-1)
+        # the runner-up (argmin then take: faster than min on float32)
+        second = np.take_along_axis(rank, rank.argmin(axis=-1)[..., None], axis=-1)[..., 0]
+        close = ~(second > limit)  # NaN anywhere counts as close
+        if close.any():
+            r, n = np.nonzero(close)
+            steps = rank[r, n] <= limit[r, n, None]
+            steps |= ~np.isfinite(limit[r, n])[:, None]
+            steps[np.arange(len(r)), first[r, n, 0]] = False
+            if valid is not None:
+                steps &= valid[n]
+            pair, t = np.nonzero(steps)
+            near.append((r[pair], n[pair] + n0, t))
+        idx[:, n0:n1] = first[..., 0]
+    if not near:
+        empty = np.empty(0, dtype=np.intp)
+        return idx, (empty, empty, empty)
+    row, n, t = (np.concatenate(parts) for parts in zip(*near))
+    order = np.lexsort((t, n, row))
+    return idx, (row[order], n[order], t[order])
+
+
+# -- a bound on the rounding error of a parameter-and-signal expression
+
+_abs_mixed = ast.Dispatch("absolute-value bound", lambda e, ctx: np.float64(INF))
+
+
+def _abs_bound(e, ctx: Context):
+    """``e`` evaluated on absolute values (``-`` as ``+``), each signal at its largest absolute
+    value over the trace's valid steps: broadcastable to (M, N), at least ``|e|`` at every
+    step. Any evaluation order of ``e`` (or of its expansion) rounds it by at most a few ulps
+    per operation times this bound. Infinite where the bound overflows."""
+    if _time_invariant(e):
+        return np.abs(_as_reduced(eval_expr(e, ctx)))
+    if not ast.has_params(e):  # a feature: its largest |value| per trace
+        key = ("absmax", e)
+        if key not in ctx.cache:
+            values = np.abs(full_time(eval_expr(e, ctx), ctx)[0])
+            if ctx.valid is not None:
+                values = np.where(ctx.valid, values, 0.0)
+            ctx.cache[key] = values.max(axis=-1)
+        return ctx.cache[key]
+    return _abs_mixed(e, ctx)
+
+
+@_abs_mixed.register(ast.Neg)
+def _abs_neg(e, ctx):
+    return _abs_bound(e.arg, ctx)
+
+
+@_abs_mixed.register(ast.BinOp)
+def _abs_binop(e, ctx):
+    left = _abs_bound(e.left, ctx)
+    if e.op == "/":  # the expansion only divides by time-invariant values
+        return left / np.abs(_as_reduced(eval_expr(e.right, ctx)))
+    right = _abs_bound(e.right, ctx)
+    return left * right if e.op == "*" else left + right
+
+
+@_abs_mixed.register(ast.Pow)
+def _abs_pow(e, ctx):  # the expansion only takes whole exponents 1..4
+    return _abs_bound(e.base, ctx) ** e.exponent.value

@@ -1,0 +1,137 @@
+"""The exact shortcuts of cospec.stl.fast against the definition (semantics.evaluate).
+
+The ranked reduction of parameter-and-signal expressions (the goal template's distances) is
+checked bit for bit, on traces built to hold near-ties: many steps (and several hazards) at
+distances equal up to a few ulps, where a ranking that rounds differently from the
+expression picks the wrong step unless the ties are settled by the expression itself.
+"""
+
+import numpy as np
+import pytest
+
+from cospec.stl import parse, robustness
+from cospec.stl.semantics import Context, evaluate, full_time
+
+SIGNALS = ["x", "y"]
+
+
+def _definition(f, traces, P, lengths=None):
+    """Robustness at time 0 by the definition alone (no shortcut), (m, n)."""
+    n, T, _ = traces.shape
+    valid = None if lengths is None else np.arange(T)[None] < np.asarray(lengths)[:, None]
+    ctx = Context.from_traces(traces, P, {p: i for i, p in enumerate(f.parameters)}, valid)
+    with np.errstate(all="ignore"):
+        return np.array(full_time(evaluate(f.tree, ctx), ctx)[..., 0])
+
+
+def _distance(rng, i):
+    """A distance-like expression to hazard i, in one of several spellings."""
+    a, b = f"cx{i}", f"cy{i}"
+    forms = [
+        f"sqrt((x - {a})**2 + (y - {b})**2)",
+        f"sqrt(({a} - x)**2 + ({b} - y)**2)",
+        f"sqrt(pow(x - {a}, 2) + pow(y - {b}, 2))",
+        f"((x - {a})**2 + (y - {b})**2)",
+        f"sqrt((x - {a}) * (x - {a}) + (y - {b}) * (y - {b}))",
+    ]
+    return forms[rng.integers(len(forms))]
+
+
+def _goal_like(rng):
+    """A random template built like the goal case (one or more parametric discs)."""
+    k = int(rng.integers(1, 5))
+    r = f"{rng.uniform(0.1, 0.6):.3f}"
+    discs = [f"({_distance(rng, i)} < {r})" for i in range(k)]
+    shapes = [
+        "G(not(" + " or ".join(discs) + "))",
+        "G(" + " and ".join(f"({_distance(rng, i)} > {r})" for i in range(k)) + ")",
+        "F(" + " or ".join(discs) + ")",
+        f"G({_distance(rng, 0)} < {r})",  # a maximum over time of the distance
+        "G(not(" + " or ".join(discs) + ")) and G(x > lo)",
+    ]
+    return shapes[rng.integers(len(shapes))]
+
+
+def _near_tie_traces(rng, P, f, n, T):
+    """Traces whose steps sit on circles around the first vector's hazard centres, at radii
+    equal up to a few ulps (so several steps, and several hazards, nearly tie), plus noise."""
+    names = f.parameters
+    centres = [
+        (P[0, names.index(f"cx{i}")], P[0, names.index(f"cy{i}")])
+        for i in range(8)
+        if f"cx{i}" in names
+    ]
+    radius = rng.uniform(0.2, 1.0)
+    X = np.empty((n, T, 2))
+    for j in range(n):
+        cx, cy = centres[rng.integers(len(centres))]
+        angle = rng.uniform(0, 2 * np.pi, size=T)
+        rho = radius * (1 + rng.integers(-4, 5, size=T) * 2.0**-52)
+        X[j, :, 0] = cx + rho * np.cos(angle)
+        X[j, :, 1] = cy + rho * np.sin(angle)
+        if rng.random() < 0.3:  # some ordinary steps too
+            X[j, : T // 3] = rng.normal(size=(T // 3, 2))
+    return X
+
+
+def test_ranked_reduction_equals_the_definition_on_near_ties():
+    rng = np.random.default_rng(11)
+    for _ in range(60):
+        f = parse(_goal_like(rng), SIGNALS)
+        m = int(rng.integers(1, 6))
+        P = rng.uniform(-1.5, 1.5, size=(m, len(f.parameters)))
+        if "cx1" in f.parameters:  # two hazards at the same place: hazard-level ties
+            names = f.parameters
+            P[:, names.index("cx1")] = P[:, names.index("cx0")]
+            P[:, names.index("cy1")] = P[:, names.index("cy0")]
+        n, T = int(rng.integers(1, 12)), int(rng.integers(1, 90))
+        X = _near_tie_traces(rng, P, f, n, T)
+        lengths = rng.integers(1, T + 1, size=n)
+        padded = X.copy()
+        for j, L in enumerate(lengths):
+            padded[j, L:] = np.nan  # NaN past a trace's length is allowed
+        for L in (None, lengths):
+            traces = X if L is None else padded
+            batch = robustness(f, traces, params=P, lengths=L)
+            np.testing.assert_array_equal(batch, _definition(f, traces, P, L), err_msg=str(f))
+            for j in range(m):  # one vector at a time gives the same numbers
+                alone = robustness(f, traces, params=P[j], lengths=L)
+                np.testing.assert_array_equal(alone, batch[j], err_msg=str(f))
+
+
+def test_ranked_reduction_equals_the_definition_on_random_walks():
+    rng = np.random.default_rng(12)
+    for _ in range(30):
+        f = parse(_goal_like(rng), SIGNALS)
+        P = rng.uniform(-2, 2, size=(int(rng.integers(1, 8)), len(f.parameters)))
+        X = np.cumsum(rng.normal(scale=0.05, size=(20, 130, 2)), axis=1)
+        lengths = rng.integers(1, 131, size=20)
+        batch = robustness(f, X, params=P, lengths=lengths)
+        np.testing.assert_array_equal(batch, _definition(f, X, P, lengths), err_msg=str(f))
+
+
+@pytest.mark.parametrize("scale", [1e-160, 1e20, 1e155, 1e300])
+def test_ranked_reduction_is_exact_where_float32_would_underflow_or_overflow(scale):
+    """Tiny and huge samples: the float32 ranking is not trusted, every step is evaluated."""
+    rng = np.random.default_rng(13)
+    f = parse(
+        "G(not((sqrt((x - a)**2 + (y - b)**2) < c) or ((x - d)**2 + (y - e)**2 < c)))", SIGNALS
+    )
+    P = rng.normal(size=(3, len(f.parameters))) * scale
+    X = rng.normal(size=(6, 40, 2)) * scale
+    X[0, 5] = X[0, 9]  # an exact tie
+    np.testing.assert_array_equal(robustness(f, X, params=P), _definition(f, X, P))
+
+
+def test_non_separable_expressions_fall_back_to_the_definition():
+    rng = np.random.default_rng(14)
+    texts = [
+        "G(not(abs(x - a) + abs(y - b) < 0.3))",  # abs: no expansion
+        "G(not(sqrt((x - a)**2 + (y - b)**2) * x < 0.3))",  # sqrt of a mixed sum, times x
+        "G(not(exp(x - a) < 0.5 or (y - b)**5 < 0.1))",  # exp and a fifth power
+    ]
+    X = rng.normal(size=(9, 33, 2))
+    for text in texts:
+        f = parse(text, SIGNALS)
+        P = rng.normal(size=(4, len(f.parameters)))
+        np.testing.assert_array_equal(robustness(f, X, params=P), _definition(f, X, P), text)
