@@ -78,7 +78,7 @@ def test_ranked_reduction_equals_the_definition_on_near_ties():
     rng = np.random.default_rng(11)
     for _ in range(60):
         f = parse(_goal_like(rng), SIGNALS)
-        m = int(rng.integers(1, 6))
+        m = int(rng.choice([1, 3, 9, 14]))  # 8 or more: the distance brackets (fast.py)
         P = rng.uniform(-1.5, 1.5, size=(m, len(f.parameters)))
         if "cx1" in f.parameters:  # two hazards at the same place: hazard-level ties
             names = f.parameters
@@ -135,3 +135,100 @@ def test_non_separable_expressions_fall_back_to_the_definition():
         f = parse(text, SIGNALS)
         P = rng.normal(size=(4, len(f.parameters)))
         np.testing.assert_array_equal(robustness(f, X, params=P), _definition(f, X, P), text)
+
+
+def _ctx(f, X, P, lengths=None):
+    valid = None if lengths is None else np.arange(X.shape[1])[None] < lengths[:, None]
+    return Context.from_traces(X, P, {p: i for i, p in enumerate(f.parameters)}, valid)
+
+
+def test_distance_children_are_recognised_and_reduced_together():
+    from cospec.envs.cases import goal_template
+    from cospec.stl import fast
+
+    f = parse(goal_template(), SIGNALS)
+    P = np.tile(np.arange(16.0), (fast.DISTANCE_MIN_VECTORS, 1))
+    X = np.random.default_rng(0).normal(size=(3, 20, 2))
+    disjunction = f.tree.arg.arg  # G(not(or ...)): the or, reduced by max
+    value, rest = fast._reduce_distances(disjunction.args, _ctx(f, X, P), "max")
+    assert value is not None and value.shape == (fast.DISTANCE_MIN_VECTORS, 3) and rest == []
+    for text in [
+        "sqrt((x - a)**2 + (y - b)**2)",
+        "(a - x)**2 + pow(y - b, 2)",
+        "(x - a) * (x - a) + (y - 2 * b) * (y - 2 * b)",
+    ]:
+        e = parse(f"{text} > 0", SIGNALS).tree.left
+        e = e.arg if type(e).__name__ == "Func" else e
+        assert fast.squared_distance(e) is not None, text
+    for text in [
+        "(x - a)**2 + (x - b)**2",
+        "(x - a)**2 + y",
+        "(x - y)**2 + (y - a)**2",
+        "(x - a)**3",
+    ]:
+        assert fast.squared_distance(parse(f"{text} > 0", SIGNALS).tree.left) is None, text
+    # children over other expressions, or too few vectors: left to the other reductions
+    g = parse("G(not((abs(x - a) < 0.2) or (abs(y - b) < 0.2)))", SIGNALS)
+    value, rest = fast._reduce_distances(g.tree.arg.arg.args, _ctx(g, X, P[:, :2]), "max")
+    assert value is None and len(rest) == 2
+    few = P[: fast.DISTANCE_MIN_VECTORS - 1]
+    value, rest = fast._reduce_distances(disjunction.args, _ctx(f, X, few), "max")
+    assert value is None and len(rest) == 8
+
+
+@pytest.mark.parametrize("spread", [0.0, 0.05, 0.3, 3.0])
+def test_distance_brackets_equal_the_definition(spread):
+    """Batches of hazard centres (identical, close together or far apart) over traces that
+    pass near them, with ties between hazards, NaN padding and per-hazard radii."""
+    rng = np.random.default_rng(int(spread * 100) + 15)
+    for _ in range(12):
+        k = int(rng.integers(2, 7))
+        radii = [
+            f"{rng.uniform(0.1, 0.5):.2f}" if rng.random() < 0.7 else f"r{i}" for i in range(k)
+        ]
+        discs = " or ".join(f"({_distance(rng, i)} < {r})" for i, r in enumerate(radii))
+        f = parse(f"G(not({discs}))", SIGNALS)
+        centre = rng.uniform(-1, 1, size=len(f.parameters))
+        P = centre + rng.uniform(
+            -spread, spread, size=(int(rng.integers(8, 40)), len(f.parameters))
+        )
+        names = f.parameters
+        for r in radii:
+            if r.startswith("r"):
+                P[:, names.index(r)] = np.abs(P[:, names.index(r)])
+        if rng.random() < 0.5:  # two hazards in the same place for every vector
+            P[:, names.index("cx1")] = P[:, names.index("cx0")]
+            P[:, names.index("cy1")] = P[:, names.index("cy0")]
+        n, T = int(rng.integers(1, 30)), int(rng.integers(2, 160))
+        X = np.cumsum(rng.normal(scale=0.03, size=(n, T, 2)), axis=1) + rng.uniform(
+            -1, 1, (n, 1, 2)
+        )
+        if rng.random() < 0.5:
+            X[: n // 2] = _near_tie_traces(rng, P, f, n // 2, T)
+        lengths = rng.integers(1, T + 1, size=n)
+        padded = X.copy()
+        for j, L in enumerate(lengths):
+            padded[j, L:] = np.nan
+        batch = robustness(f, padded, params=P, lengths=lengths)
+        np.testing.assert_array_equal(batch, _definition(f, padded, P, lengths), err_msg=str(f))
+        for j in rng.choice(len(P), size=3, replace=False):
+            alone = robustness(f, padded, params=P[j], lengths=lengths)
+            np.testing.assert_array_equal(alone, batch[j], err_msg=str(f))
+
+
+def test_distance_brackets_with_large_offsets_and_other_children():
+    """Far from the origin (rounding grows with the coordinates, not with the distance), and a
+    conjunction mixing hazards with other children."""
+    rng = np.random.default_rng(16)
+    f = parse(
+        "G(not((sqrt((x - a)**2 + (y - b)**2) < 0.3) or ((x - c)**2 + (y - d)**2 < 0.1)))"
+        " and G(x > lo) and F(sqrt((x - a)**2 + (y - b)**2) < 0.5)",
+        SIGNALS,
+    )
+    for offset in (0.0, 1e6, 1e9):
+        P = rng.uniform(-0.5, 0.5, size=(20, len(f.parameters)))
+        for name in "abcd":
+            P[:, f.parameters.index(name)] += offset
+        P[:, f.parameters.index("lo")] = offset - 3
+        X = offset + np.cumsum(rng.normal(scale=0.02, size=(25, 200, 2)), axis=1)
+        np.testing.assert_array_equal(robustness(f, X, params=P), _definition(f, X, P))

@@ -250,11 +250,189 @@ def _reduce_nary(n, ctx, op):
     if (op == "min") != (type(n) is ast.And):
         return masked_reduce(evaluate(n, ctx), ctx, op)
     ufunc = np.minimum if op == "min" else np.maximum
-    _prefetch_separable(n.args, ctx, op)
-    out = None
-    for a in n.args:
+    out, rest = _reduce_distances(n.args, ctx, op)
+    _prefetch_separable(rest, ctx, op)
+    for a in rest:
         value = reduce_formula(a, ctx, op)
         out = value if out is None else ufunc(out, value)
+    return out
+
+
+# ---------------------------------------------------------------------------- distances
+#
+# Children of a conjunction (under min) or disjunction (under max) that come down to the
+# closest approach of the trace to a parametric point, min over t of sum_j (s_j - a_j)**2 with
+# each a_j free of signals (the goal template's hazards), are reduced together for a batch of
+# parameter vectors. Per child i, the points a_i of all vectors are bracketed by one anchor
+# point; the closest approach to the anchor, D_i, is computed once (exactly, as any such
+# minimum), and then for vector m the closest approach to a_mi lies within
+# D_i -+ |a_mi - anchor_i| (the distance to a set moves no faster than the point), while the
+# value at the step closest to the anchor is an upper end. Mapped through the (monotone) steps
+# from the child down to the distance, these brackets bound each child's value, and a child
+# whose bracket cannot reach the best bound of another child is not ranked for that vector and
+# trace: it cannot change the min (max). The others are reduced as ``_ranked_reduce`` does,
+# so the result is the number a plain evaluation gives.
+
+# Batches smaller than this are reduced without the brackets (not worth the anchor pass).
+DISTANCE_MIN_VECTORS = 8
+# Relative allowance for rounding in the brackets (far more than the few ulps they take).
+DISTANCE_SLACK = 2.0**-30
+# Bound, against ``_abs_bound``, on the float64 rounding of a sum of a few squares.
+ROUNDING64 = 2.0**-40
+
+
+def _square_of_difference(term):
+    """(signal, offset) when ``term`` is ``(s - a)**2``, ``pow(s - a, 2)``, ``(s - a) * (s - a)``
+    or the same with ``a - s``, ``a`` free of signals; else None."""
+    if type(term) is ast.Pow and term.exponent == ast.Num(2.0):
+        base = term.base
+    elif type(term) is ast.BinOp and term.op == "*" and term.left == term.right:
+        base = term.left
+    else:
+        return None
+    if type(base) is not ast.BinOp or base.op != "-":
+        return None
+    for s, a in ((base.left, base.right), (base.right, base.left)):
+        if type(s) is ast.Signal and _time_invariant(a):
+            return s, a
+    return None
+
+
+@lru_cache(maxsize=256)
+def squared_distance(e):
+    """``e`` as ``sum_j (s_j - a_j)**2`` over distinct signals: ((signal, offset), ...) or None."""
+    terms, stack = [], [e]
+    while stack:
+        t = stack.pop()
+        if type(t) is ast.BinOp and t.op == "+":
+            stack += [t.right, t.left]
+        else:
+            terms.append(t)
+    pairs = [_square_of_difference(t) for t in terms]
+    if any(p is None for p in pairs) or len({p[0] for p in pairs}) != len(pairs):
+        return None
+    if not any(ast.has_params(a) for _, a in pairs):
+        return None
+    return tuple(sorted(pairs, key=lambda pair: pair[0].index))
+
+
+def pairs_signals(pairs) -> tuple:
+    """The signals a squared distance reads, in column order."""
+    return tuple(s.index for s, _ in pairs)
+
+
+def _chain(n, op: str):
+    """The expression that reducing formula ``n`` by ``op`` comes down to, its reduction, and
+    the functions (outermost first) that turn that reduction back into ``n``'s; else None."""
+    outers, is_expr = [], False
+    while True:
+        step = (
+            None
+            if is_expr and _time_invariant(n)
+            else (expr_step if is_expr else formula_step)(n, op)
+        )
+        if step is None:
+            break
+        n, op, is_expr, outer = step
+        outers.append(outer)
+    return (n, op, outers) if is_expr else None
+
+
+def _through(outers, value, ctx: Context):
+    for outer in reversed(outers):
+        value = outer(value, ctx)
+    return value
+
+
+def _reduce_distances(children, ctx: Context, op: str):
+    """The min (max) over ``children`` of those that come down to the closest approach to a
+    parametric point (the section's comment), and the children left to reduce otherwise."""
+    if ctx.P is None or ctx.M < DISTANCE_MIN_VECTORS:
+        return None, list(children)
+    found, rest = [], []
+    for child in children:
+        chain = _chain(child, op)
+        pairs = None if chain is None or chain[1] != "min" else squared_distance(chain[0])
+        terms = None if pairs is None else separable_terms(chain[0])
+        if terms is None:
+            rest.append(child)
+        else:
+            found.append((chain[0], chain[2], pairs, terms))
+    if len(found) < 2 or len({pairs_signals(pairs) for _, _, pairs, _ in found}) != 1:
+        return None, list(children)
+    M, N = ctx.M, ctx.N
+    with np.errstate(invalid="ignore", over="ignore"):
+        low, high = _brackets(found, ctx)  # each (H, M, N): the closest approach lies within
+    lo = [_through(outers, low[i], ctx) for i, (_, outers, _, _) in enumerate(found)]
+    hi = [_through(outers, high[i], ctx) for i, (_, outers, _, _) in enumerate(found)]
+    if op == "max":  # each child's value falls as the distance grows
+        lo, hi = hi, lo
+        best = np.max(lo, axis=0)  # some child reaches at least this
+        slack = DISTANCE_SLACK * np.abs(best) + 1e-300
+        keep = np.stack([~(h < best - slack) for h in hi])
+    else:
+        best = np.min(hi, axis=0)
+        slack = DISTANCE_SLACK * np.abs(best) + 1e-300
+        keep = np.stack([~(low > best + slack) for low in lo])
+    values = [None] * len(found)
+    groups: dict = {}  # children whose expansions share features are ranked together
+    for i, (_, _, _, terms) in enumerate(found):
+        groups.setdefault(tuple(f for _, f in terms), []).append(i)
+    for members in groups.values():
+        items = [(found[i][0], found[i][3]) for i in members]
+        ranked, _ = _ranked_reduce(items, ctx, "min", keep[members].reshape(len(members) * M, N))
+        for i, value in zip(members, ranked):
+            values[i] = value
+    ufunc = np.minimum if op == "min" else np.maximum
+    out = None
+    for i, (_, outers, _, _) in enumerate(found):
+        value = np.where(keep[i], _through(outers, values[i], ctx), _FILL[op])
+        out = value if out is None else ufunc(out, value)
+    return out, rest
+
+
+def _brackets(found, ctx: Context):
+    """Lower and upper ends (H, M, N) of each child's closest approach (its expression's min
+    over time), from one exact pass over the anchors (module comment)."""
+    M, N = ctx.M, ctx.N
+    anchor_items, offsets, anchors = [], [], []
+    P_anchor = []
+    for i, (_, _, pairs, _) in enumerate(found):
+        coords = [np.broadcast_to(_as_reduced(eval_expr(a, ctx)), (M, 1))[:, 0] for _, a in pairs]
+        centre = [(c.min() + c.max()) / 2 for c in coords]
+        offsets.append(np.sqrt(sum((c - z) ** 2 for c, z in zip(coords, centre))))  # (M,)
+        names = [f" anchor{i}_{j}" for j in range(len(pairs))]  # not a parsable name
+        expr = _sum(
+            [
+                ast.Pow(ast.BinOp("-", s, ast.Param(nm)), ast.Num(2.0))
+                for (s, _), nm in zip(pairs, names)
+            ]
+        )
+        anchor_items.append((expr, separable_terms(expr)))
+        anchors.append(names)
+        P_anchor += centre
+    index = {nm: k for k, nm in enumerate(nm for names in anchors for nm in names)}
+    actx = Context(ctx.columns, np.array([P_anchor]), index, ctx.valid)
+    closest, idx = _ranked_reduce(anchor_items, actx, "min")  # (1, N) each, idx (H, N)
+    grow, shrink = 1 + DISTANCE_SLACK, 1 - DISTANCE_SLACK
+    low, high = [], []
+    traces = np.arange(N)[None, :]
+    for i, (core, _, _, _) in enumerate(found):
+        # computed squares are off the real ones by at most ROUNDING64 * _abs_bound
+        real = closest[i] - ROUNDING64 * _abs_bound(anchor_items[i][0], actx)
+        reach = np.sqrt(np.maximum(real, 0.0)) * shrink - offsets[i][:, None] * grow  # (M, N)
+        real = (np.maximum(reach, 0.0) * shrink) ** 2 * shrink
+        low.append(np.maximum(real - ROUNDING64 * _abs_bound(core, ctx), 0.0))
+        picked = ctx.columns[:, 0, traces, idx[i][None]][..., None]  # the anchor's closest step
+        at_step = eval_expr(core, Context(picked, ctx.P, ctx.param_index, None))
+        high.append(np.broadcast_to(at_step, (M, N, 1))[..., 0])
+    return np.array(low), np.array(high)
+
+
+def _sum(items):
+    out = items[0]
+    for item in items[1:]:
+        out = ast.BinOp("+", out, item)
     return out
 
 
@@ -432,6 +610,15 @@ RANK_LIMIT = 1e36
 
 
 def _reduce_separable(items, ctx: Context, op: str):
+    """min or max over time of parameter-and-signal expressions sharing their features
+    (``_ranked_reduce``), cached for ``reduce_expr``; the first item's is returned."""
+    values, _ = _ranked_reduce(items, ctx, op)
+    for (e, _), value in zip(items, values):
+        ctx.cache[("expr", e, op)] = value
+    return values[0]
+
+
+def _ranked_reduce(items, ctx: Context, op: str, keep=None):
     """min or max over time of parameter-and-signal expressions sharing their features.
 
     ``items``: (expression, terms) pairs. A float32 matrix product of the coefficients
@@ -440,8 +627,11 @@ def _reduce_separable(items, ctx: Context, op: str):
     most ``_rounding(K) * _abs_bound``, and so does the expression as numpy computes it, so a
     step ranked worse than the best by more than twice that cannot hold the min (max). The
     original expression is evaluated at the best-ranked step and, where others come that close,
-    at those steps too: the result is the number a plain evaluation gives. Results are cached
-    for ``reduce_expr``; the first item's is returned.
+    at those steps too: the result is the number a plain evaluation gives.
+
+    Returns one (M, N) array per item and the best-ranked step of each row (G*M, N). ``keep``
+    (G*M, N), if given, marks the (row, trace) pairs wanted: the others are not ranked and
+    their values are meaningless.
     """
     M, N = ctx.M, ctx.N
     features = tuple(feat for _, feat in items[0][1])
@@ -460,14 +650,22 @@ def _reduce_separable(items, ctx: Context, op: str):
         bound = _abs_bound(e, ctx)
         reach[rows] = 2.0 * (_rounding(K) * bound + K * UNDERFLOW)
         reach[rows][~(reach[rows] < RANK_LIMIT)] = INF  # overflow or NaN: every step
-    idx, near = _rank(coefs.astype(np.float32), features, reach, ctx)
+    idx, near = _rank(coefs.astype(np.float32), features, reach, ctx, keep)
     traces = np.arange(N)[None, :]
     ufunc = np.minimum if op == "min" else np.maximum
+    out = []
     for g, (e, _) in enumerate(items):
         rows = slice(g * M, (g + 1) * M)
-        picked = ctx.columns[:, 0, traces, idx[rows]][..., None]  # (S, M, N, 1)
-        exact = eval_expr(e, Context(picked, ctx.P, ctx.param_index, None))
-        exact = np.array(np.broadcast_to(exact, (M, N, 1))[..., 0])
+        if keep is None:
+            picked = ctx.columns[:, 0, traces, idx[rows]][..., None]  # (S, M, N, 1)
+            exact = eval_expr(e, Context(picked, ctx.P, ctx.param_index, None))
+            exact = np.array(np.broadcast_to(exact, (M, N, 1))[..., 0])
+        else:  # only where kept
+            m, n = np.nonzero(keep[rows])
+            picked = ctx.columns[:, 0, n, idx[rows][m, n]][:, :, None, None]  # (S, E, 1, 1)
+            values = eval_expr(e, Context(picked, ctx.P[m], ctx.param_index, None))
+            exact = np.full((M, N), np.nan)
+            exact[m, n] = np.broadcast_to(values, (len(m), 1, 1))[:, 0, 0]
         row, n, t = (part[near[0] // M == g] for part in near)
         if len(row):
             m = row - g * M
@@ -478,36 +676,40 @@ def _reduce_separable(items, ctx: Context, op: str):
             first = np.flatnonzero(np.r_[True, pair[1:] != pair[:-1]])
             flat = exact.reshape(-1)
             flat[pair[first]] = ufunc(flat[pair[first]], ufunc.reduceat(values, first))
-        ctx.cache[("expr", e, op)] = exact
-    return ctx.cache[("expr", items[0][0], op)]
+        out.append(exact)
+    return out, idx
 
 
-def _rank(coefs, features, reach, ctx: Context):
+def _rank(coefs, features, reach, ctx: Context, keep=None):
     """Rank the valid steps of each trace by each row of ``coefs @ features``, a few traces at
     a time so that the features and the product stay in cache.
 
     Returns the best step of each (row, trace) (rows, N), and the (row, trace, step) index
     arrays of every other valid step ranked within ``reach`` (rows, N) of the best (an
-    infinite or NaN ranking reaches every step), ordered by row then trace.
+    infinite or NaN ranking reaches every step), ordered by row then trace. With ``keep``
+    (rows, N), a chunk of traces ranks only the rows some of its traces keep (others: step 0).
     """
     N, T = ctx.N, ctx.T
     R, K = coefs.shape
-    idx = np.empty((R, N), dtype=np.intp)
+    idx = np.zeros((R, N), dtype=np.intp)
     near = []
     per = max(1, RANK_CHUNK // (max(R, K) * T))
     feats = np.empty((K, per * T), dtype=np.float32)
     for n0 in range(0, N, per):
         n1 = min(N, n0 + per)
+        rows = np.arange(R) if keep is None else np.flatnonzero(keep[:, n0:n1].any(axis=1))
+        if not len(rows):
+            continue
         valid = None if ctx.valid is None else ctx.valid[n0:n1]
         sub = Context(ctx.columns[:, :, n0:n1], None, ctx.param_index, valid)
         for k, feat in enumerate(features):
             value = np.broadcast_to(eval_expr(feat, sub), (1, n1 - n0, T))
             feats[k, : (n1 - n0) * T] = value.reshape(-1)
-        rank = (coefs @ feats[:, : (n1 - n0) * T]).reshape(R, n1 - n0, T)
+        rank = (coefs[rows] @ feats[:, : (n1 - n0) * T]).reshape(len(rows), n1 - n0, T)
         if valid is not None:
             rank[:, ~valid] = INF
         first = rank.argmin(axis=-1)[..., None]
-        limit = np.take_along_axis(rank, first, axis=-1)[..., 0] + reach[:, n0:n1]
+        limit = np.take_along_axis(rank, first, axis=-1)[..., 0] + reach[rows, n0:n1]
         np.put_along_axis(rank, first, INF, axis=-1)
         # the runner-up (argmin then take: faster than min on float32)
         second = np.take_along_axis(rank, rank.argmin(axis=-1)[..., None], axis=-1)[..., 0]
@@ -520,8 +722,8 @@ def _rank(coefs, features, reach, ctx: Context):
             if valid is not None:
                 steps &= valid[n]
             pair, t = np.nonzero(steps)
-            near.append((r[pair], n[pair] + n0, t))
-        idx[:, n0:n1] = first[..., 0]
+            near.append((rows[r[pair]], n[pair] + n0, t))
+        idx[rows, n0:n1] = first[..., 0]
     if not near:
         empty = np.empty(0, dtype=np.intp)
         return idx, (empty, empty, empty)
@@ -540,6 +742,13 @@ def _abs_bound(e, ctx: Context):
     value over the trace's valid steps: broadcastable to (M, N), at least ``|e|`` at every
     step. Any evaluation order of ``e`` (or of its expansion) rounds it by at most a few ulps
     per operation times this bound. Infinite where the bound overflows."""
+    key = ("abs bound", e)
+    if key not in ctx.cache:
+        ctx.cache[key] = _abs_value(e, ctx)
+    return ctx.cache[key]
+
+
+def _abs_value(e, ctx: Context):
     if _time_invariant(e):
         return np.abs(_as_reduced(eval_expr(e, ctx)))
     if not ast.has_params(e):  # a feature: its largest |value| per trace
@@ -555,18 +764,18 @@ def _abs_bound(e, ctx: Context):
 
 @_abs_mixed.register(ast.Neg)
 def _abs_neg(e, ctx):
-    return _abs_bound(e.arg, ctx)
+    return _abs_value(e.arg, ctx)
 
 
 @_abs_mixed.register(ast.BinOp)
 def _abs_binop(e, ctx):
-    left = _abs_bound(e.left, ctx)
+    left = _abs_value(e.left, ctx)
     if e.op == "/":  # the expansion only divides by time-invariant values
         return left / np.abs(_as_reduced(eval_expr(e.right, ctx)))
-    right = _abs_bound(e.right, ctx)
+    right = _abs_value(e.right, ctx)
     return left * right if e.op == "*" else left + right
 
 
 @_abs_mixed.register(ast.Pow)
 def _abs_pow(e, ctx):  # the expansion only takes whole exponents 1..4
-    return _abs_bound(e.base, ctx) ** e.exponent.value
+    return _abs_value(e.base, ctx) ** e.exponent.value
