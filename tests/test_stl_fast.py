@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from cospec.stl import parse, robustness
+from cospec.stl.fast import DISTANCE_MIN_STEPS
 from cospec.stl.semantics import Context, evaluate, full_time
 
 SIGNALS = ["x", "y"]
@@ -84,7 +85,7 @@ def test_ranked_reduction_equals_the_definition_on_near_ties():
             names = f.parameters
             P[:, names.index("cx1")] = P[:, names.index("cx0")]
             P[:, names.index("cy1")] = P[:, names.index("cy0")]
-        n, T = int(rng.integers(1, 12)), int(rng.integers(1, 90))
+        n, T = int(rng.integers(1, 12)), int(rng.integers(1, 2 * DISTANCE_MIN_STEPS))
         X = _near_tie_traces(rng, P, f, n, T)
         lengths = rng.integers(1, T + 1, size=n)
         padded = X.copy()
@@ -148,7 +149,7 @@ def test_distance_children_are_recognised_and_reduced_together():
 
     f = parse(goal_template(), SIGNALS)
     P = np.tile(np.arange(16.0), (fast.DISTANCE_MIN_VECTORS, 1))
-    X = np.random.default_rng(0).normal(size=(3, 20, 2))
+    X = np.random.default_rng(0).normal(size=(3, fast.DISTANCE_MIN_STEPS, 2))
     disjunction = f.tree.arg.arg  # G(not(or ...)): the or, reduced by max
     value, rest = fast._reduce_distances(disjunction.args, _ctx(f, X, P), "max")
     assert value is not None and value.shape == (fast.DISTANCE_MIN_VECTORS, 3) and rest == []
@@ -199,7 +200,7 @@ def test_distance_brackets_equal_the_definition(spread):
         if rng.random() < 0.5:  # two hazards in the same place for every vector
             P[:, names.index("cx1")] = P[:, names.index("cx0")]
             P[:, names.index("cy1")] = P[:, names.index("cy0")]
-        n, T = int(rng.integers(1, 30)), int(rng.integers(2, 160))
+        n, T = int(rng.integers(1, 30)), int(rng.integers(DISTANCE_MIN_STEPS, 200))
         X = np.cumsum(rng.normal(scale=0.03, size=(n, T, 2)), axis=1) + rng.uniform(
             -1, 1, (n, 1, 2)
         )

@@ -10,10 +10,14 @@ the whole signal where it can; a node type without a rule falls back to the defi
   one side does not depend on time (``min_t (e_t - c) = min_t e_t - c``) and monotone functions
   (``min_t sqrt(q_t) = sqrt(min_t q_t)``).
 - An expression mixing parameters and signals, like ``(x - cx)**2 + (y - cy)**2``, is expanded
-  into parameter coefficients times signal features. One matrix product ranks the steps of
-  every trace for every parameter vector; the original expression is then evaluated on every
-  block of steps whose ranked value comes within a bound on the rounding error of the best,
-  so near-ties are settled by the original expression and the result is exact.
+  into parameter coefficients times signal features. One float32 matrix product ranks the
+  steps of every trace for every parameter vector; the original expression is then evaluated
+  at the best-ranked step and at every step ranked within a bound on the rounding error of
+  it, so near-ties are settled by the original expression and the result is exact.
+- For a batch of parameter vectors, children of a conjunction (disjunction) that come down to
+  the closest approach to a parametric point (the goal template's hazards) are first
+  bracketed from one exact pass over an anchor point per child; a child that provably cannot
+  decide the min (max) for a vector and trace is not ranked there (section "distances").
 """
 
 from __future__ import annotations
@@ -273,8 +277,13 @@ def _reduce_nary(n, ctx, op):
 # trace: it cannot change the min (max). The others are reduced as ``_ranked_reduce`` does,
 # so the result is the number a plain evaluation gives.
 
-# Batches smaller than this are reduced without the brackets (not worth the anchor pass).
+# Batches smaller than this, or shorter traces, are reduced without the brackets (not worth
+# the anchor pass).
 DISTANCE_MIN_VECTORS = 8
+DISTANCE_MIN_STEPS = 64
+# Where the brackets keep more than this share of the (vector, hazard, trace) triples, every
+# triple is ranked (picking out the kept rows would cost more than it saves).
+DISTANCE_RANK_ALL = 0.75
 # Relative allowance for rounding in the brackets (far more than the few ulps they take).
 DISTANCE_SLACK = 2.0**-30
 # Bound, against ``_abs_bound``, on the float64 rounding of a sum of a few squares.
@@ -347,7 +356,7 @@ def _through(outers, value, ctx: Context):
 def _reduce_distances(children, ctx: Context, op: str):
     """The min (max) over ``children`` of those that come down to the closest approach to a
     parametric point (the section's comment), and the children left to reduce otherwise."""
-    if ctx.P is None or ctx.M < DISTANCE_MIN_VECTORS:
+    if ctx.P is None or ctx.M < DISTANCE_MIN_VECTORS or ctx.T < DISTANCE_MIN_STEPS:
         return None, list(children)
     found, rest = [], []
     for child in children:
@@ -361,26 +370,20 @@ def _reduce_distances(children, ctx: Context, op: str):
     if len(found) < 2 or len({pairs_signals(pairs) for _, _, pairs, _ in found}) != 1:
         return None, list(children)
     M, N = ctx.M, ctx.N
-    with np.errstate(invalid="ignore", over="ignore"):
-        low, high = _brackets(found, ctx)  # each (H, M, N): the closest approach lies within
-    lo = [_through(outers, low[i], ctx) for i, (_, outers, _, _) in enumerate(found)]
-    hi = [_through(outers, high[i], ctx) for i, (_, outers, _, _) in enumerate(found)]
-    if op == "max":  # each child's value falls as the distance grows
-        lo, hi = hi, lo
-        best = np.max(lo, axis=0)  # some child reaches at least this
-        slack = DISTANCE_SLACK * np.abs(best) + 1e-300
-        keep = np.stack([~(h < best - slack) for h in hi])
-    else:
-        best = np.min(hi, axis=0)
-        slack = DISTANCE_SLACK * np.abs(best) + 1e-300
-        keep = np.stack([~(low > best + slack) for low in lo])
+    anchors = _anchors(found, ctx)
+    if not _brackets_pay(anchors):
+        return None, list(children)
+    keep = _kept(found, anchors, ctx, op)
     values = [None] * len(found)
     groups: dict = {}  # children whose expansions share features are ranked together
     for i, (_, _, _, terms) in enumerate(found):
         groups.setdefault(tuple(f for _, f in terms), []).append(i)
     for members in groups.values():
         items = [(found[i][0], found[i][3]) for i in members]
-        ranked, _ = _ranked_reduce(items, ctx, "min", keep[members].reshape(len(members) * M, N))
+        wanted = keep[members].reshape(len(members) * M, N)
+        if wanted.mean() > DISTANCE_RANK_ALL:  # brackets too wide to pay: rank everything
+            wanted = None
+        ranked, _ = _ranked_reduce(items, ctx, "min", wanted)
         for i, value in zip(members, ranked):
             values[i] = value
     ufunc = np.minimum if op == "min" else np.maximum
@@ -391,27 +394,65 @@ def _reduce_distances(children, ctx: Context, op: str):
     return out, rest
 
 
-def _brackets(found, ctx: Context):
-    """Lower and upper ends (H, M, N) of each child's closest approach (its expression's min
-    over time), from one exact pass over the anchors (module comment)."""
-    M, N = ctx.M, ctx.N
-    anchor_items, offsets, anchors = [], [], []
-    P_anchor = []
-    for i, (_, _, pairs, _) in enumerate(found):
-        coords = [np.broadcast_to(_as_reduced(eval_expr(a, ctx)), (M, 1))[:, 0] for _, a in pairs]
+def _anchors(found, ctx: Context):
+    """Per child: the anchor point (the middle of the box around its points over the vectors)
+    as a list of coordinates, and each vector's distance from it (M,)."""
+    out = []
+    for _, _, pairs, _ in found:
+        coords = [
+            np.broadcast_to(_as_reduced(eval_expr(a, ctx)), (ctx.M, 1))[:, 0] for _, a in pairs
+        ]
         centre = [(c.min() + c.max()) / 2 for c in coords]
-        offsets.append(np.sqrt(sum((c - z) ** 2 for c, z in zip(coords, centre))))  # (M,)
+        out.append((centre, np.sqrt(sum((c - z) ** 2 for c, z in zip(coords, centre)))))
+    return out
+
+
+def _brackets_pay(anchors) -> bool:
+    """Whether the vectors' points sit close enough to their anchors, against how far apart
+    the anchors are, for the brackets to tell the children apart (a guess from the parameters
+    alone; either way the result is exact)."""
+    centres = np.array([centre for centre, _ in anchors])
+    apart = np.sqrt(((centres[:, None] - centres[None]) ** 2).sum(-1))
+    np.fill_diagonal(apart, INF)
+    offsets = np.concatenate([offset for _, offset in anchors])
+    return bool(np.median(offsets) < np.median(apart.min(axis=1)))
+
+
+def _kept(found, anchors, ctx: Context, op: str) -> np.ndarray:
+    """(H, M, N): False where the brackets show child i cannot decide the min (max)."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        low, high = _brackets(
+            found, anchors, ctx
+        )  # each (H, M, N): the closest approach lies within
+    lo = [_through(outers, low[i], ctx) for i, (_, outers, _, _) in enumerate(found)]
+    hi = [_through(outers, high[i], ctx) for i, (_, outers, _, _) in enumerate(found)]
+    if op == "max":  # each child's value falls as the distance grows
+        lo, hi = hi, lo
+        best = np.max(lo, axis=0)  # some child reaches at least this
+        slack = DISTANCE_SLACK * np.abs(best) + 1e-300
+        return np.stack([~(h < best - slack) for h in hi])
+    best = np.min(hi, axis=0)  # some child reaches at most this
+    slack = DISTANCE_SLACK * np.abs(best) + 1e-300
+    return np.stack([~(low > best + slack) for low in lo])
+
+
+def _brackets(found, anchors, ctx: Context):
+    """Lower and upper ends (H, M, N) of each child's closest approach (its expression's min
+    over time), from one exact pass over the anchors (section comment)."""
+    M, N = ctx.M, ctx.N
+    anchor_items, names_all, P_anchor, offsets = [], [], [], []
+    for i, ((_, _, pairs, _), (centre, offset)) in enumerate(zip(found, anchors)):
         names = [f" anchor{i}_{j}" for j in range(len(pairs))]  # not a parsable name
-        expr = _sum(
-            [
-                ast.Pow(ast.BinOp("-", s, ast.Param(nm)), ast.Num(2.0))
-                for (s, _), nm in zip(pairs, names)
-            ]
-        )
+        terms = [
+            ast.Pow(ast.BinOp("-", s, ast.Param(nm)), ast.Num(2.0))
+            for (s, _), nm in zip(pairs, names)
+        ]
+        expr = _sum(terms)
         anchor_items.append((expr, separable_terms(expr)))
-        anchors.append(names)
+        names_all += names
         P_anchor += centre
-    index = {nm: k for k, nm in enumerate(nm for names in anchors for nm in names)}
+        offsets.append(offset)
+    index = {nm: k for k, nm in enumerate(names_all)}
     actx = Context(ctx.columns, np.array([P_anchor]), index, ctx.valid)
     closest, idx = _ranked_reduce(anchor_items, actx, "min")  # (1, N) each, idx (H, N)
     grow, shrink = 1 + DISTANCE_SLACK, 1 - DISTANCE_SLACK
@@ -423,9 +464,12 @@ def _brackets(found, ctx: Context):
         reach = np.sqrt(np.maximum(real, 0.0)) * shrink - offsets[i][:, None] * grow  # (M, N)
         real = (np.maximum(reach, 0.0) * shrink) ** 2 * shrink
         low.append(np.maximum(real - ROUNDING64 * _abs_bound(core, ctx), 0.0))
-        picked = ctx.columns[:, 0, traces, idx[i][None]][..., None]  # the anchor's closest step
-        at_step = eval_expr(core, Context(picked, ctx.P, ctx.param_index, None))
-        high.append(np.broadcast_to(at_step, (M, N, 1))[..., 0])
+        # the value at the anchor's closest step (as numpy computes it, within the rounding)
+        at_step = 0.0
+        for s, a in found[i][2]:
+            diff = ctx.columns[s.index, 0, traces, idx[i][None]] - _as_reduced(eval_expr(a, ctx))
+            at_step = at_step + diff * diff
+        high.append(np.broadcast_to(at_step + 2 * ROUNDING64 * _abs_bound(core, ctx), (M, N)))
     return np.array(low), np.array(high)
 
 
@@ -450,7 +494,8 @@ def reduce_expr(e, ctx: Context, op: str):
     elif step is not None:
         result = _follow(step, ctx)
     else:
-        terms = separable_terms(e) if ctx.P is not None and ast.has_params(e) else None
+        rank = ctx.P is not None and ctx.T >= RANK_MIN_STEPS and ast.has_params(e)
+        terms = separable_terms(e) if rank else None
         if terms is not None:
             result = _reduce_separable([(e, terms)], ctx, op)
         else:
@@ -578,7 +623,7 @@ def _prefetch_separable(children, ctx: Context, op: str) -> None:
     """Reduce together the children's parameter-and-signal expressions that share features
     (the hazards of the goal template): one matrix product for them all, results cached for
     ``reduce_expr``."""
-    if ctx.P is None:
+    if ctx.P is None or ctx.T < RANK_MIN_STEPS:
         return
     groups: dict = {}
     for child in children:
@@ -594,19 +639,28 @@ def _prefetch_separable(children, ctx: Context, op: str) -> None:
             _reduce_separable(list(members.items()), ctx, core_op)
 
 
+# The precision the steps are ranked in (the result is exact either way; a narrower type ranks
+# faster but leaves more near-ties to settle with the original expression).
+RANK_DTYPE = np.float32
+_RANK_INFO = np.finfo(RANK_DTYPE)
+
+
 def _rounding(K: int) -> float:
-    """Relative bound, against ``_abs_bound``, on how far the float32 ranking of ``K`` terms can
-    be from the expression's value (each coefficient and feature rounded to float32, ``K``
+    """Relative bound, against ``_abs_bound``, on how far the ranking of ``K`` terms can be
+    from the expression's value (each coefficient and feature rounded to ``RANK_DTYPE``, ``K``
     products, ``K - 1`` additions), plus the float64 rounding of the original expression."""
-    return (K + 4) * 2.0**-24 + 2.0**-40
+    return (K + 4) * float(_RANK_INFO.eps) / 2 + 2.0**-40
 
 
-# Elements of the ranking product computed at a time (float32: 1 MiB, inside L2).
+# Traces shorter than this evaluate the expression at every step instead of ranking (a single
+# state, as ``pointwise`` passes them, has nothing to rank).
+RANK_MIN_STEPS = 2
+# Elements of the ranking product computed at a time (1 or 2 MiB, inside L2).
 RANK_CHUNK = 1 << 18
-# Absolute allowance for float32 underflow (values below float32's smallest normal number).
-UNDERFLOW = 2.0**-120
-# Beyond this bound float32 could overflow: every step is evaluated.
-RANK_LIMIT = 1e36
+# Absolute allowance for underflow (values below the smallest normal number of the ranking).
+UNDERFLOW = 16 * float(_RANK_INFO.tiny)
+# Beyond this bound the ranking could overflow: every step is evaluated.
+RANK_LIMIT = float(_RANK_INFO.max) / 2**16
 
 
 def _reduce_separable(items, ctx: Context, op: str):
@@ -650,7 +704,7 @@ def _ranked_reduce(items, ctx: Context, op: str, keep=None):
         bound = _abs_bound(e, ctx)
         reach[rows] = 2.0 * (_rounding(K) * bound + K * UNDERFLOW)
         reach[rows][~(reach[rows] < RANK_LIMIT)] = INF  # overflow or NaN: every step
-    idx, near = _rank(coefs.astype(np.float32), features, reach, ctx, keep)
+    idx, near = _rank(coefs.astype(RANK_DTYPE), features, reach, ctx, keep)
     traces = np.arange(N)[None, :]
     ufunc = np.minimum if op == "min" else np.maximum
     out = []
@@ -682,7 +736,7 @@ def _ranked_reduce(items, ctx: Context, op: str, keep=None):
 
 def _rank(coefs, features, reach, ctx: Context, keep=None):
     """Rank the valid steps of each trace by each row of ``coefs @ features``, a few traces at
-    a time so that the features and the product stay in cache.
+    a time so that the product stays in cache.
 
     Returns the best step of each (row, trace) (rows, N), and the (row, trace, step) index
     arrays of every other valid step ranked within ``reach`` (rows, N) of the best (an
@@ -694,42 +748,55 @@ def _rank(coefs, features, reach, ctx: Context, keep=None):
     idx = np.zeros((R, N), dtype=np.intp)
     near = []
     per = max(1, RANK_CHUNK // (max(R, K) * T))
-    feats = np.empty((K, per * T), dtype=np.float32)
+    if per == 1:  # many rows: the features of all traces at once (small next to the product)
+        feats = _features(features, ctx, 0, N)
+    else:
+        buffer = np.empty((K, per * T), dtype=RANK_DTYPE)
     for n0 in range(0, N, per):
         n1 = min(N, n0 + per)
         rows = np.arange(R) if keep is None else np.flatnonzero(keep[:, n0:n1].any(axis=1))
         if not len(rows):
             continue
+        chunk = feats[:, n0 * T : n1 * T] if per == 1 else _features(features, ctx, n0, n1, buffer)
+        rank = (coefs[rows] @ chunk).reshape(len(rows) * (n1 - n0), T)  # (row, trace) by step
         valid = None if ctx.valid is None else ctx.valid[n0:n1]
-        sub = Context(ctx.columns[:, :, n0:n1], None, ctx.param_index, valid)
-        for k, feat in enumerate(features):
-            value = np.broadcast_to(eval_expr(feat, sub), (1, n1 - n0, T))
-            feats[k, : (n1 - n0) * T] = value.reshape(-1)
-        rank = (coefs[rows] @ feats[:, : (n1 - n0) * T]).reshape(len(rows), n1 - n0, T)
         if valid is not None:
-            rank[:, ~valid] = INF
-        first = rank.argmin(axis=-1)[..., None]
-        limit = np.take_along_axis(rank, first, axis=-1)[..., 0] + reach[rows, n0:n1]
-        np.put_along_axis(rank, first, INF, axis=-1)
-        # the runner-up (argmin then take: faster than min on float32)
-        second = np.take_along_axis(rank, rank.argmin(axis=-1)[..., None], axis=-1)[..., 0]
+            rank.reshape(len(rows), n1 - n0, T)[:, ~valid] = INF
+        pairs = np.arange(len(rank))
+        first = rank.argmin(axis=-1)
+        limit = rank[pairs, first] + reach[rows, n0:n1].reshape(-1)
+        rank[pairs, first] = INF
+        second = rank[pairs, rank.argmin(axis=-1)]  # the runner-up
         close = ~(second > limit)  # NaN anywhere counts as close
         if close.any():
-            r, n = np.nonzero(close)
-            steps = rank[r, n] <= limit[r, n, None]
-            steps |= ~np.isfinite(limit[r, n])[:, None]
-            steps[np.arange(len(r)), first[r, n, 0]] = False
+            p = np.flatnonzero(close)
+            steps = rank[p] <= limit[p, None]
+            steps |= ~np.isfinite(limit[p])[:, None]
+            steps[np.arange(len(p)), first[p]] = False
+            r, n = np.divmod(p, n1 - n0)
             if valid is not None:
                 steps &= valid[n]
             pair, t = np.nonzero(steps)
             near.append((rows[r[pair]], n[pair] + n0, t))
-        idx[rows, n0:n1] = first[..., 0]
+        idx[rows, n0:n1] = first.reshape(len(rows), n1 - n0)
     if not near:
         empty = np.empty(0, dtype=np.intp)
         return idx, (empty, empty, empty)
     row, n, t = (np.concatenate(parts) for parts in zip(*near))
     order = np.lexsort((t, n, row))
     return idx, (row[order], n[order], t[order])
+
+
+def _features(features, ctx: Context, n0: int, n1: int, out=None) -> np.ndarray:
+    """The features of traces ``n0:n1`` as rows (K, (n1 - n0) * T) of ``RANK_DTYPE``."""
+    T = ctx.T
+    if out is None:
+        out = np.empty((len(features), (n1 - n0) * T), dtype=RANK_DTYPE)
+    sub = Context(ctx.columns[:, :, n0:n1], None, ctx.param_index, None)
+    for k, feat in enumerate(features):
+        value = np.broadcast_to(eval_expr(feat, sub), (1, n1 - n0, T))
+        out[k, : (n1 - n0) * T] = value.reshape(-1)
+    return out[:, : (n1 - n0) * T]
 
 
 # -- a bound on the rounding error of a parameter-and-signal expression
@@ -751,6 +818,8 @@ def _abs_bound(e, ctx: Context):
 def _abs_value(e, ctx: Context):
     if _time_invariant(e):
         return np.abs(_as_reduced(eval_expr(e, ctx)))
+    if type(e) is ast.Signal:
+        return _largest_sample(ctx)
     if not ast.has_params(e):  # a feature: its largest |value| per trace
         key = ("absmax", e)
         if key not in ctx.cache:
@@ -760,6 +829,19 @@ def _abs_value(e, ctx: Context):
             ctx.cache[key] = values.max(axis=-1)
         return ctx.cache[key]
     return _abs_mixed(e, ctx)
+
+
+def _largest_sample(ctx: Context) -> np.ndarray:
+    """The largest |sample| of each trace over its valid steps and all its signals (N,): one
+    pass over the traces, shared by every signal (a bound for each of them)."""
+    key = ("largest sample",)
+    if key not in ctx.cache:
+        X = np.moveaxis(ctx.columns[:, 0], 0, -1)  # (N, T, S), the traces as given
+        if ctx.valid is not None:
+            X = np.where(ctx.valid[..., None], X, 0.0)
+        X = X.reshape(ctx.N, -1)
+        ctx.cache[key] = np.maximum(X.max(axis=-1), -X.min(axis=-1))
+    return ctx.cache[key]
 
 
 @_abs_mixed.register(ast.Neg)
@@ -778,4 +860,8 @@ def _abs_binop(e, ctx):
 
 @_abs_mixed.register(ast.Pow)
 def _abs_pow(e, ctx):  # the expansion only takes whole exponents 1..4
-    return _abs_value(e.base, ctx) ** e.exponent.value
+    base = _abs_value(e.base, ctx)
+    out = base
+    for _ in range(int(e.exponent.value) - 1):
+        out = out * base
+    return out
