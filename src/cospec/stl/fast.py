@@ -353,11 +353,11 @@ def _through(outers, value, ctx: Context):
     return value
 
 
-def _reduce_distances(children, ctx: Context, op: str):
-    """The min (max) over ``children`` of those that come down to the closest approach to a
-    parametric point (the section's comment), and the children left to reduce otherwise."""
-    if ctx.P is None or ctx.M < DISTANCE_MIN_VECTORS or ctx.T < DISTANCE_MIN_STEPS:
-        return None, list(children)
+@lru_cache(maxsize=256)
+def _distance_children(children: tuple, op: str):
+    """The children that come down to a squared distance to a parametric point, as (distance,
+    steps back up, (signal, offset) pairs, expansion), and the others; no distance children
+    unless at least two, over the same signals."""
     found, rest = [], []
     for child in children:
         chain = _chain(child, op)
@@ -368,11 +368,23 @@ def _reduce_distances(children, ctx: Context, op: str):
         else:
             found.append((chain[0], chain[2], pairs, terms))
     if len(found) < 2 or len({pairs_signals(pairs) for _, _, pairs, _ in found}) != 1:
+        return (), children
+    return tuple(found), tuple(rest)
+
+
+def _reduce_distances(children, ctx: Context, op: str):
+    """The min (max) over ``children`` of those that come down to the closest approach to a
+    parametric point (the section's comment), and the children left to reduce otherwise."""
+    if ctx.P is None or ctx.M < DISTANCE_MIN_VECTORS or ctx.T < DISTANCE_MIN_STEPS:
+        return None, list(children)
+    found, rest = _distance_children(tuple(children), op)
+    if not found:
         return None, list(children)
     M, N = ctx.M, ctx.N
     anchors = _anchors(found, ctx)
     if not _brackets_pay(anchors):
         return None, list(children)
+    rest = list(rest)
     keep = _kept(found, anchors, ctx, op)
     values = [None] * len(found)
     groups: dict = {}  # children whose expansions share features are ranked together
