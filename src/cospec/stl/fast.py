@@ -10,11 +10,14 @@ the whole signal where it can; a node type without a rule falls back to the defi
   one side does not depend on time (``min_t (e_t - c) = min_t e_t - c``) and monotone functions
   (``min_t sqrt(q_t) = sqrt(min_t q_t)``).
 - An expression mixing parameters and signals, like ``(x - cx)**2 + (y - cy)**2``, is expanded
-  into parameter coefficients times signal features. One matrix product ranks the steps of
-  every trace for every parameter vector, and the original expression is recomputed at the
-  step ranked first. The expansion rounds differently from the original expression, so two
-  steps whose values differ by about 1e-16 relative could be ranked the wrong way round; no
-  test or benchmark has met such a tie.
+  into parameter coefficients times signal features. One float32 matrix product ranks the
+  steps of every trace for every parameter vector; the original expression is then evaluated
+  at the best-ranked step and at every step ranked within a bound on the rounding error of
+  it, so near-ties are settled by the original expression and the result is exact.
+- For a batch of parameter vectors, children of a conjunction (disjunction) that come down to
+  the closest approach to a parametric point (the goal template's hazards) are first
+  bracketed from one exact pass over an anchor point per child; a child that provably cannot
+  decide the min (max) for a vector and trace is not ranked there (section "distances").
 """
 
 from __future__ import annotations
@@ -251,11 +254,241 @@ def _reduce_nary(n, ctx, op):
     if (op == "min") != (type(n) is ast.And):
         return masked_reduce(evaluate(n, ctx), ctx, op)
     ufunc = np.minimum if op == "min" else np.maximum
-    _prefetch_separable(n.args, ctx, op)
-    out = None
-    for a in n.args:
+    out, rest = _reduce_distances(n.args, ctx, op)
+    _prefetch_separable(rest, ctx, op)
+    for a in rest:
         value = reduce_formula(a, ctx, op)
         out = value if out is None else ufunc(out, value)
+    return out
+
+
+# ---------------------------------------------------------------------------- distances
+#
+# Children of a conjunction (under min) or disjunction (under max) that come down to the
+# closest approach of the trace to a parametric point, min over t of sum_j (s_j - a_j)**2 with
+# each a_j free of signals (the goal template's hazards), are reduced together for a batch of
+# parameter vectors. Per child i, the points a_i of all vectors are bracketed by one anchor
+# point; the closest approach to the anchor, D_i, is computed once (exactly, as any such
+# minimum), and then for vector m the closest approach to a_mi lies within
+# D_i -+ |a_mi - anchor_i| (the distance to a set moves no faster than the point), while the
+# value at the step closest to the anchor is an upper end. Mapped through the (monotone) steps
+# from the child down to the distance, these brackets bound each child's value, and a child
+# whose bracket cannot reach the best bound of another child is not ranked for that vector and
+# trace: it cannot change the min (max). The others are reduced as ``_ranked_reduce`` does,
+# so the result is the number a plain evaluation gives.
+
+# Batches smaller than this, or shorter traces, are reduced without the brackets (not worth
+# the anchor pass).
+DISTANCE_MIN_VECTORS = 8
+DISTANCE_MIN_STEPS = 64
+# Where the brackets keep more than this share of the (vector, hazard, trace) triples, every
+# triple is ranked (picking out the kept rows would cost more than it saves).
+DISTANCE_RANK_ALL = 0.75
+# Relative allowance for rounding in the brackets (far more than the few ulps they take).
+DISTANCE_SLACK = 2.0**-30
+# Bound, against ``_abs_bound``, on the float64 rounding of a sum of a few squares.
+ROUNDING64 = 2.0**-40
+
+
+def _square_of_difference(term):
+    """(signal, offset) when ``term`` is ``(s - a)**2``, ``pow(s - a, 2)``, ``(s - a) * (s - a)``
+    or the same with ``a - s``, ``a`` free of signals; else None."""
+    if type(term) is ast.Pow and term.exponent == ast.Num(2.0):
+        base = term.base
+    elif type(term) is ast.BinOp and term.op == "*" and term.left == term.right:
+        base = term.left
+    else:
+        return None
+    if type(base) is not ast.BinOp or base.op != "-":
+        return None
+    for s, a in ((base.left, base.right), (base.right, base.left)):
+        if type(s) is ast.Signal and _time_invariant(a):
+            return s, a
+    return None
+
+
+@lru_cache(maxsize=256)
+def squared_distance(e):
+    """``e`` as ``sum_j (s_j - a_j)**2`` over distinct signals: ((signal, offset), ...) or None."""
+    terms, stack = [], [e]
+    while stack:
+        t = stack.pop()
+        if type(t) is ast.BinOp and t.op == "+":
+            stack += [t.right, t.left]
+        else:
+            terms.append(t)
+    pairs = [_square_of_difference(t) for t in terms]
+    if any(p is None for p in pairs) or len({p[0] for p in pairs}) != len(pairs):
+        return None
+    if not any(ast.has_params(a) for _, a in pairs):
+        return None
+    return tuple(sorted(pairs, key=lambda pair: pair[0].index))
+
+
+def pairs_signals(pairs) -> tuple:
+    """The signals a squared distance reads, in column order."""
+    return tuple(s.index for s, _ in pairs)
+
+
+def _chain(n, op: str):
+    """The expression that reducing formula ``n`` by ``op`` comes down to, its reduction, and
+    the functions (outermost first) that turn that reduction back into ``n``'s; else None."""
+    outers, is_expr = [], False
+    while True:
+        step = (
+            None
+            if is_expr and _time_invariant(n)
+            else (expr_step if is_expr else formula_step)(n, op)
+        )
+        if step is None:
+            break
+        n, op, is_expr, outer = step
+        outers.append(outer)
+    return (n, op, outers) if is_expr else None
+
+
+def _through(outers, value, ctx: Context):
+    for outer in reversed(outers):
+        value = outer(value, ctx)
+    return value
+
+
+@lru_cache(maxsize=256)
+def _distance_children(children: tuple, op: str):
+    """The children that come down to a squared distance to a parametric point, as (distance,
+    steps back up, (signal, offset) pairs, expansion), and the others; no distance children
+    unless at least two, over the same signals."""
+    found, rest = [], []
+    for child in children:
+        chain = _chain(child, op)
+        pairs = None if chain is None or chain[1] != "min" else squared_distance(chain[0])
+        terms = None if pairs is None else separable_terms(chain[0])
+        if terms is None:
+            rest.append(child)
+        else:
+            found.append((chain[0], chain[2], pairs, terms))
+    if len(found) < 2 or len({pairs_signals(pairs) for _, _, pairs, _ in found}) != 1:
+        return (), children
+    return tuple(found), tuple(rest)
+
+
+def _reduce_distances(children, ctx: Context, op: str):
+    """The min (max) over ``children`` of those that come down to the closest approach to a
+    parametric point (the section's comment), and the children left to reduce otherwise."""
+    if ctx.P is None or ctx.M < DISTANCE_MIN_VECTORS or ctx.T < DISTANCE_MIN_STEPS:
+        return None, list(children)
+    found, rest = _distance_children(tuple(children), op)
+    if not found:
+        return None, list(children)
+    M, N = ctx.M, ctx.N
+    anchors = _anchors(found, ctx)
+    if not _brackets_pay(anchors):
+        return None, list(children)
+    rest = list(rest)
+    keep = _kept(found, anchors, ctx, op)
+    values = [None] * len(found)
+    groups: dict = {}  # children whose expansions share features are ranked together
+    for i, (_, _, _, terms) in enumerate(found):
+        groups.setdefault(tuple(f for _, f in terms), []).append(i)
+    for members in groups.values():
+        items = [(found[i][0], found[i][3]) for i in members]
+        wanted = keep[members].reshape(len(members) * M, N)
+        if wanted.mean() > DISTANCE_RANK_ALL:  # brackets too wide to pay: rank everything
+            wanted = None
+        ranked, _ = _ranked_reduce(items, ctx, "min", wanted)
+        for i, value in zip(members, ranked):
+            values[i] = value
+    ufunc = np.minimum if op == "min" else np.maximum
+    out = None
+    for i, (_, outers, _, _) in enumerate(found):
+        value = np.where(keep[i], _through(outers, values[i], ctx), _FILL[op])
+        out = value if out is None else ufunc(out, value)
+    return out, rest
+
+
+def _anchors(found, ctx: Context):
+    """Per child: the anchor point (the middle of the box around its points over the vectors)
+    as a list of coordinates, and each vector's distance from it (M,)."""
+    out = []
+    for _, _, pairs, _ in found:
+        coords = [
+            np.broadcast_to(_as_reduced(eval_expr(a, ctx)), (ctx.M, 1))[:, 0] for _, a in pairs
+        ]
+        centre = [(c.min() + c.max()) / 2 for c in coords]
+        out.append((centre, np.sqrt(sum((c - z) ** 2 for c, z in zip(coords, centre)))))
+    return out
+
+
+def _brackets_pay(anchors) -> bool:
+    """Whether the vectors' points sit close enough to their anchors, against how far apart
+    the anchors are, for the brackets to tell the children apart (a guess from the parameters
+    alone; either way the result is exact)."""
+    centres = np.array([centre for centre, _ in anchors])
+    apart = np.sqrt(((centres[:, None] - centres[None]) ** 2).sum(-1))
+    np.fill_diagonal(apart, INF)
+    offsets = np.concatenate([offset for _, offset in anchors])
+    return bool(np.median(offsets) < np.median(apart.min(axis=1)))
+
+
+def _kept(found, anchors, ctx: Context, op: str) -> np.ndarray:
+    """(H, M, N): False where the brackets show child i cannot decide the min (max)."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        low, high = _brackets(
+            found, anchors, ctx
+        )  # each (H, M, N): the closest approach lies within
+    lo = [_through(outers, low[i], ctx) for i, (_, outers, _, _) in enumerate(found)]
+    hi = [_through(outers, high[i], ctx) for i, (_, outers, _, _) in enumerate(found)]
+    if op == "max":  # each child's value falls as the distance grows
+        lo, hi = hi, lo
+        best = np.max(lo, axis=0)  # some child reaches at least this
+        slack = DISTANCE_SLACK * np.abs(best) + 1e-300
+        return np.stack([~(h < best - slack) for h in hi])
+    best = np.min(hi, axis=0)  # some child reaches at most this
+    slack = DISTANCE_SLACK * np.abs(best) + 1e-300
+    return np.stack([~(low > best + slack) for low in lo])
+
+
+def _brackets(found, anchors, ctx: Context):
+    """Lower and upper ends (H, M, N) of each child's closest approach (its expression's min
+    over time), from one exact pass over the anchors (section comment)."""
+    M, N = ctx.M, ctx.N
+    anchor_items, names_all, P_anchor, offsets = [], [], [], []
+    for i, ((_, _, pairs, _), (centre, offset)) in enumerate(zip(found, anchors)):
+        names = [f" anchor{i}_{j}" for j in range(len(pairs))]  # not a parsable name
+        terms = [
+            ast.Pow(ast.BinOp("-", s, ast.Param(nm)), ast.Num(2.0))
+            for (s, _), nm in zip(pairs, names)
+        ]
+        expr = _sum(terms)
+        anchor_items.append((expr, separable_terms(expr)))
+        names_all += names
+        P_anchor += centre
+        offsets.append(offset)
+    index = {nm: k for k, nm in enumerate(names_all)}
+    actx = Context(ctx.columns, np.array([P_anchor]), index, ctx.valid)
+    closest, idx = _ranked_reduce(anchor_items, actx, "min")  # (1, N) each, idx (H, N)
+    grow, shrink = 1 + DISTANCE_SLACK, 1 - DISTANCE_SLACK
+    low, high = [], []
+    traces = np.arange(N)[None, :]
+    for i, (core, _, _, _) in enumerate(found):
+        # computed squares are off the real ones by at most ROUNDING64 * _abs_bound
+        real = closest[i] - ROUNDING64 * _abs_bound(anchor_items[i][0], actx)
+        reach = np.sqrt(np.maximum(real, 0.0)) * shrink - offsets[i][:, None] * grow  # (M, N)
+        real = (np.maximum(reach, 0.0) * shrink) ** 2 * shrink
+        low.append(np.maximum(real - ROUNDING64 * _abs_bound(core, ctx), 0.0))
+        # the value at the anchor's closest step (as numpy computes it, within the rounding)
+        at_step = 0.0
+        for s, a in found[i][2]:
+            diff = ctx.columns[s.index, 0, traces, idx[i][None]] - _as_reduced(eval_expr(a, ctx))
+            at_step = at_step + diff * diff
+        high.append(np.broadcast_to(at_step + 2 * ROUNDING64 * _abs_bound(core, ctx), (M, N)))
+    return np.array(low), np.array(high)
+
+
+def _sum(items):
+    out = items[0]
+    for item in items[1:]:
+        out = ast.BinOp("+", out, item)
     return out
 
 
@@ -273,7 +506,8 @@ def reduce_expr(e, ctx: Context, op: str):
     elif step is not None:
         result = _follow(step, ctx)
     else:
-        terms = separable_terms(e) if ctx.P is not None and ast.has_params(e) else None
+        rank = ctx.P is not None and ctx.T >= RANK_MIN_STEPS and ast.has_params(e)
+        terms = separable_terms(e) if rank else None
         if terms is not None:
             result = _reduce_separable([(e, terms)], ctx, op)
         else:
@@ -401,7 +635,7 @@ def _prefetch_separable(children, ctx: Context, op: str) -> None:
     """Reduce together the children's parameter-and-signal expressions that share features
     (the hazards of the goal template): one matrix product for them all, results cached for
     ``reduce_expr``."""
-    if ctx.P is None:
+    if ctx.P is None or ctx.T < RANK_MIN_STEPS:
         return
     groups: dict = {}
     for child in children:
@@ -413,45 +647,233 @@ def _prefetch_separable(children, ctx: Context, op: str) -> None:
             key = (tuple(feat for _, feat in terms), core[1])
             groups.setdefault(key, {})[core[0]] = terms
     for (_, core_op), members in groups.items():
-        if len(members) > 1:
-            items = list(members.items())
-            per = max(1, CHUNK_ELEMENTS // max(1, ctx.M * ctx.N * ctx.T))
-            for i in range(0, len(items), per):
-                _reduce_separable(items[i : i + per], ctx, core_op)
+        if len(members) > 1:  # the product is computed a few traces at a time (``_rank``)
+            _reduce_separable(list(members.items()), ctx, core_op)
+
+
+# The precision the steps are ranked in (the result is exact either way; a narrower type ranks
+# faster but leaves more near-ties to settle with the original expression).
+RANK_DTYPE = np.float32
+_RANK_INFO = np.finfo(RANK_DTYPE)
+
+
+def _rounding(K: int) -> float:
+    """Relative bound, against ``_abs_bound``, on how far the ranking of ``K`` terms can be
+    from the expression's value (each coefficient and feature rounded to ``RANK_DTYPE``, ``K``
+    products, ``K - 1`` additions), plus the float64 rounding of the original expression."""
+    return (K + 4) * float(_RANK_INFO.eps) / 2 + 2.0**-40
+
+
+# Traces shorter than this evaluate the expression at every step instead of ranking (a single
+# state, as ``pointwise`` passes them, has nothing to rank).
+RANK_MIN_STEPS = 2
+# Elements of the ranking product computed at a time (1 or 2 MiB, inside L2).
+RANK_CHUNK = 1 << 18
+# Absolute allowance for underflow (values below the smallest normal number of the ranking).
+UNDERFLOW = 16 * float(_RANK_INFO.tiny)
+# Beyond this bound the ranking could overflow: every step is evaluated.
+RANK_LIMIT = float(_RANK_INFO.max) / 2**16
 
 
 def _reduce_separable(items, ctx: Context, op: str):
+    """min or max over time of parameter-and-signal expressions sharing their features
+    (``_ranked_reduce``), cached for ``reduce_expr``; the first item's is returned."""
+    values, _ = _ranked_reduce(items, ctx, op)
+    for (e, _), value in zip(items, values):
+        ctx.cache[("expr", e, op)] = value
+    return values[0]
+
+
+def _ranked_reduce(items, ctx: Context, op: str, keep=None):
     """min or max over time of parameter-and-signal expressions sharing their features.
 
-    ``items``: (expression, terms) pairs. The arg-min over time is found with one matrix product
-    of the coefficients (G*M, K) by the features (K, N*T); each value is then recomputed from the
-    original expression at that step, so it is the number a plain evaluation gives there.
-    Results are cached for ``reduce_expr``; the first item's is returned.
+    ``items``: (expression, terms) pairs. A float32 matrix product of the coefficients
+    (G*M, K) by the features (K, N*T) ranks the steps of every trace for every parameter vector.
+    The ranking differs from the expression's value (less the constant term it drops) by at
+    most ``_rounding(K) * _abs_bound``, and so does the expression as numpy computes it, so a
+    step ranked worse than the best by more than twice that cannot hold the min (max). The
+    original expression is evaluated at the best-ranked step and, where others come that close,
+    at those steps too: the result is the number a plain evaluation gives.
+
+    Returns one (M, N) array per item and the best-ranked step of each row (G*M, N). ``keep``
+    (G*M, N), if given, marks the (row, trace) pairs wanted: the others are not ranked and
+    their values are meaningless.
     """
-    M, N, T = ctx.M, ctx.N, ctx.T
+    M, N = ctx.M, ctx.N
     features = tuple(feat for _, feat in items[0][1])
-    coefs = np.empty((len(items) * M, len(features)))
-    for g, (_, terms) in enumerate(items):
+    K = len(features)
+    sign = 1.0 if op == "min" else -1.0  # rank by argmin in both cases
+    coefs = np.empty((len(items) * M, K))
+    reach = np.empty((len(items) * M, N))  # how much worse than the best a step may rank
+    for g, (e, terms) in enumerate(items):
+        rows = slice(g * M, (g + 1) * M)
         for k, (coef, _) in enumerate(terms):
-            rows = slice(g * M, (g + 1) * M)
             if coef is None:
-                coefs[rows, k] = 1.0
+                coefs[rows, k] = sign
             else:
-                coefs[rows, k] = np.broadcast_to(np.asarray(eval_expr(coef, ctx)).reshape(-1), (M,))
-    key = ("features", features)
-    feats = ctx.cache.get(key)
-    if feats is None:  # shared by every expression with the same features (e.g. each hazard)
-        feats = np.empty((len(features), N * T))
-        for k, feat in enumerate(features):
-            feats[k] = np.broadcast_to(eval_expr(feat, ctx), (1, N, T)).reshape(-1)
-        ctx.cache[key] = feats
-    approx = (coefs @ feats).reshape(len(items) * M, N, T)
-    if ctx.valid is not None:
-        approx[:, ~ctx.valid] = _FILL[op]
-    idx = approx.argmin(axis=-1) if op == "min" else approx.argmax(axis=-1)
+                value = np.broadcast_to(np.asarray(eval_expr(coef, ctx)).reshape(-1), (M,))
+                coefs[rows, k] = sign * value
+        bound = _abs_bound(e, ctx)
+        reach[rows] = 2.0 * (_rounding(K) * bound + K * UNDERFLOW)
+        reach[rows][~(reach[rows] < RANK_LIMIT)] = INF  # overflow or NaN: every step
+    idx, near = _rank(coefs.astype(RANK_DTYPE), features, reach, ctx, keep)
     traces = np.arange(N)[None, :]
+    ufunc = np.minimum if op == "min" else np.maximum
+    out = []
     for g, (e, _) in enumerate(items):
-        picked = ctx.columns[:, 0, traces, idx[g * M : (g + 1) * M]][..., None]  # (S, M, N, 1)
-        exact = eval_expr(e, Context(picked, ctx.P, ctx.param_index, None))
-        ctx.cache[("expr", e, op)] = np.broadcast_to(exact, (M, N, 1))[..., 0]
-    return ctx.cache[("expr", items[0][0], op)]
+        rows = slice(g * M, (g + 1) * M)
+        if keep is None:
+            picked = ctx.columns[:, 0, traces, idx[rows]][..., None]  # (S, M, N, 1)
+            exact = eval_expr(e, Context(picked, ctx.P, ctx.param_index, None))
+            exact = np.array(np.broadcast_to(exact, (M, N, 1))[..., 0])
+        else:  # only where kept
+            m, n = np.nonzero(keep[rows])
+            picked = ctx.columns[:, 0, n, idx[rows][m, n]][:, :, None, None]  # (S, E, 1, 1)
+            values = eval_expr(e, Context(picked, ctx.P[m], ctx.param_index, None))
+            exact = np.full((M, N), np.nan)
+            exact[m, n] = np.broadcast_to(values, (len(m), 1, 1))[:, 0, 0]
+        row, n, t = (part[near[0] // M == g] for part in near)
+        if len(row):
+            m = row - g * M
+            samples = ctx.columns[:, 0, n, t][:, :, None, None]  # (S, E, 1, 1)
+            values = eval_expr(e, Context(samples, ctx.P[m], ctx.param_index, None))
+            values = np.broadcast_to(values, (len(m), 1, 1))[:, 0, 0]
+            pair = m * N + n
+            first = np.flatnonzero(np.r_[True, pair[1:] != pair[:-1]])
+            flat = exact.reshape(-1)
+            flat[pair[first]] = ufunc(flat[pair[first]], ufunc.reduceat(values, first))
+        out.append(exact)
+    return out, idx
+
+
+def _rank(coefs, features, reach, ctx: Context, keep=None):
+    """Rank the valid steps of each trace by each row of ``coefs @ features``, a few traces at
+    a time so that the product stays in cache.
+
+    Returns the best step of each (row, trace) (rows, N), and the (row, trace, step) index
+    arrays of every other valid step ranked within ``reach`` (rows, N) of the best (an
+    infinite or NaN ranking reaches every step), ordered by row then trace. With ``keep``
+    (rows, N), a chunk of traces ranks only the rows some of its traces keep (others: step 0).
+    """
+    N, T = ctx.N, ctx.T
+    R, K = coefs.shape
+    idx = np.zeros((R, N), dtype=np.intp)
+    near = []
+    per = max(1, RANK_CHUNK // (max(R, K) * T))
+    if per == 1:  # many rows: the features of all traces at once (small next to the product)
+        feats = _features(features, ctx, 0, N)
+    else:
+        buffer = np.empty((K, per * T), dtype=RANK_DTYPE)
+    for n0 in range(0, N, per):
+        n1 = min(N, n0 + per)
+        rows = np.arange(R) if keep is None else np.flatnonzero(keep[:, n0:n1].any(axis=1))
+        if not len(rows):
+            continue
+        chunk = feats[:, n0 * T : n1 * T] if per == 1 else _features(features, ctx, n0, n1, buffer)
+        rank = (coefs[rows] @ chunk).reshape(len(rows) * (n1 - n0), T)  # (row, trace) by step
+        valid = None if ctx.valid is None else ctx.valid[n0:n1]
+        if valid is not None:
+            rank.reshape(len(rows), n1 - n0, T)[:, ~valid] = INF
+        pairs = np.arange(len(rank))
+        first = rank.argmin(axis=-1)
+        limit = rank[pairs, first] + reach[rows, n0:n1].reshape(-1)
+        rank[pairs, first] = INF
+        second = rank[pairs, rank.argmin(axis=-1)]  # the runner-up
+        close = ~(second > limit)  # NaN anywhere counts as close
+        if close.any():
+            p = np.flatnonzero(close)
+            steps = rank[p] <= limit[p, None]
+            steps |= ~np.isfinite(limit[p])[:, None]
+            steps[np.arange(len(p)), first[p]] = False
+            r, n = np.divmod(p, n1 - n0)
+            if valid is not None:
+                steps &= valid[n]
+            pair, t = np.nonzero(steps)
+            near.append((rows[r[pair]], n[pair] + n0, t))
+        idx[rows, n0:n1] = first.reshape(len(rows), n1 - n0)
+    if not near:
+        empty = np.empty(0, dtype=np.intp)
+        return idx, (empty, empty, empty)
+    row, n, t = (np.concatenate(parts) for parts in zip(*near))
+    order = np.lexsort((t, n, row))
+    return idx, (row[order], n[order], t[order])
+
+
+def _features(features, ctx: Context, n0: int, n1: int, out=None) -> np.ndarray:
+    """The features of traces ``n0:n1`` as rows (K, (n1 - n0) * T) of ``RANK_DTYPE``."""
+    T = ctx.T
+    if out is None:
+        out = np.empty((len(features), (n1 - n0) * T), dtype=RANK_DTYPE)
+    sub = Context(ctx.columns[:, :, n0:n1], None, ctx.param_index, None)
+    for k, feat in enumerate(features):
+        value = np.broadcast_to(eval_expr(feat, sub), (1, n1 - n0, T))
+        out[k, : (n1 - n0) * T] = value.reshape(-1)
+    return out[:, : (n1 - n0) * T]
+
+
+# -- a bound on the rounding error of a parameter-and-signal expression
+
+_abs_mixed = ast.Dispatch("absolute-value bound", lambda e, ctx: np.float64(INF))
+
+
+def _abs_bound(e, ctx: Context):
+    """``e`` evaluated on absolute values (``-`` as ``+``), each signal at its largest absolute
+    value over the trace's valid steps: broadcastable to (M, N), at least ``|e|`` at every
+    step. Any evaluation order of ``e`` (or of its expansion) rounds it by at most a few ulps
+    per operation times this bound. Infinite where the bound overflows."""
+    key = ("abs bound", e)
+    if key not in ctx.cache:
+        ctx.cache[key] = _abs_value(e, ctx)
+    return ctx.cache[key]
+
+
+def _abs_value(e, ctx: Context):
+    if _time_invariant(e):
+        return np.abs(_as_reduced(eval_expr(e, ctx)))
+    if type(e) is ast.Signal:
+        return _largest_sample(ctx)
+    if not ast.has_params(e):  # a feature: its largest |value| per trace
+        key = ("absmax", e)
+        if key not in ctx.cache:
+            values = np.abs(full_time(eval_expr(e, ctx), ctx)[0])
+            if ctx.valid is not None:
+                values = np.where(ctx.valid, values, 0.0)
+            ctx.cache[key] = values.max(axis=-1)
+        return ctx.cache[key]
+    return _abs_mixed(e, ctx)
+
+
+def _largest_sample(ctx: Context) -> np.ndarray:
+    """The largest |sample| of each trace over its valid steps and all its signals (N,): one
+    pass over the traces, shared by every signal (a bound for each of them)."""
+    key = ("largest sample",)
+    if key not in ctx.cache:
+        X = np.moveaxis(ctx.columns[:, 0], 0, -1)  # (N, T, S), the traces as given
+        if ctx.valid is not None:
+            X = np.where(ctx.valid[..., None], X, 0.0)
+        X = X.reshape(ctx.N, -1)
+        ctx.cache[key] = np.maximum(X.max(axis=-1), -X.min(axis=-1))
+    return ctx.cache[key]
+
+
+@_abs_mixed.register(ast.Neg)
+def _abs_neg(e, ctx):
+    return _abs_value(e.arg, ctx)
+
+
+@_abs_mixed.register(ast.BinOp)
+def _abs_binop(e, ctx):
+    left = _abs_value(e.left, ctx)
+    if e.op == "/":  # the expansion only divides by time-invariant values
+        return left / np.abs(_as_reduced(eval_expr(e.right, ctx)))
+    right = _abs_value(e.right, ctx)
+    return left * right if e.op == "*" else left + right
+
+
+@_abs_mixed.register(ast.Pow)
+def _abs_pow(e, ctx):  # the expansion only takes whole exponents 1..4
+    base = _abs_value(e.base, ctx)
+    out = base
+    for _ in range(int(e.exponent.value) - 1):
+        out = out * base
+    return out
