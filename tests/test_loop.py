@@ -84,6 +84,22 @@ def test_output_directory_must_be_new_or_resumed(tmp_path):
 PAPER_RULES = {"queries": "all", "stop_rule": "paper", "fit_polish": False}
 
 
+def test_the_spec_rule_stops_when_no_rollout_of_a_safe_policy_splits_the_version_space(tmp_path):
+    from cospec.loop.algorithm import Run
+
+    loop = Run(tiny_settings(delta=0.9), tmp_path / "run", log=lambda m: None)
+    data = None  # the checks before a fit read the records (and the data only when empty)
+    rec = {"iteration": 1, "alpha": 1.0, "pool_size": 9, "pool_disagreeing": 0, "vs_max_width": 0.3}
+    code, why = loop.stop_reason([rec], data)
+    assert code == "alpha_and_settled" and "none of the 9 rollouts" in why
+    assert loop.stop_reason([{**rec, "pool_disagreeing": 2}], data) is None  # more to ask
+    assert loop.stop_reason([{**rec, "alpha": 0.8}], data) is None  # the policy is not safe yet
+    old = {k: v for k, v in rec.items() if k != "pool_disagreeing"}  # a run from before
+    assert loop.stop_reason([old], data) is None
+    paper = Run(tiny_settings(stop_rule="paper", queries="all"), tmp_path / "p", log=print)
+    assert paper.stop_reason([{**rec, "alpha": 0.8}], data) is None
+
+
 @pytest.mark.slow
 def test_two_iterations_interrupted_then_resumed(tmp_path):
     """The paper's loop (every rollout labelled, stop on alpha), interrupted and resumed."""
@@ -161,18 +177,26 @@ def test_two_iterations_interrupted_then_resumed(tmp_path):
 def test_query_selection_loop_resumes_and_stops_on_the_label_budget(tmp_path):
     """cospec's loop: a pool with noisy rollouts, version-space queries plus a random alpha
     sample, interrupted while labelling iteration 2, resumed, stopped by the label budget.
-    (stop_width is one no fit reaches, so every iteration asks its queries.)"""
+    (stop_width is one no fit reaches, so only a pool without disagreement stops the queries.)"""
     out = tmp_path / "run"
+    # initial data that leave u_max anywhere in [0.03, 3.0]: the tiny cheetah's rollouts (peaks
+    # of a few tenths) fall inside, so the members disagree on them and there is something to ask
+    from cospec.traces import TraceSet
+
+    peaks = np.array([0.01, 0.02, 0.03, 3.0, 3.5, 4.0])
+    v = peaks[:, None] * np.sin(np.linspace(0, np.pi, 50))[None] ** 2
+    initial = TraceSet(("x", "v_x"), np.stack([np.cumsum(v, 1) * 0.05, v], -1))
+    initial = initial.with_labels(peaks < 1.0, labeler="test")
+    initial.save(tmp_path / "initial.npz")
     s = dict(alpha_sample=2, n_queries=2, pool_factor=2, pool_noise=[0.5], max_iterations=3,
-             label_budget=6 + 4 + 4, stop_width=1e-9)  # fmt: skip
+             label_budget=6 + 4 + 2, stop_width=1e-9,
+             initial_traces=str(tmp_path / "initial.npz"))  # fmt: skip
     first = CountingLabeler(interrupt_at=2)
     with pytest.raises(KeyboardInterrupt):
         run(tiny_settings(**s), out, labeler=first, progress=False, log=lambda m: None)
     rd = RunDir(out)
     assert first.asked == [1] and rd.completed_iterations() == [1]
     it1 = rd.iteration(1)
-    from cospec.traces import TraceSet
-
     pool = TraceSet.load(it1 / "rollouts.npz")
     noise = [p["action_noise"] for p in pool.provenance]
     assert len(pool) == 6 and noise == [0.0] * 3 + [0.5] * 3
@@ -190,14 +214,15 @@ def test_query_selection_loop_resumes_and_stops_on_the_label_budget(tmp_path):
     assert second.asked == [2]
     assert (rd.iteration(2) / "queries.json").read_text() == q2
     assert summary["stopped_because"] == "label_budget" and summary["converged"] is False
-    assert summary["labels_used"] == 14 and summary["labels_per_iteration"] == [4, 4]
+    # iteration 2's one disagreeing rollout went to the alpha sample: no query was left to ask
+    assert summary["labels_used"] == 12 and summary["labels_per_iteration"] == [4, 2]
     assert summary["stop_rule"] == "spec" and summary["queries"] == "disagreement"
     assert summary["rollout_env_steps"] > 0
     rec = json.loads((rd.iteration(1) / "record.json").read_text())
     assert rec["n_rollouts"] == 2 and rec["n_queries"] == 2 and rec["labels_this_iteration"] == 4
     # the specification rule ends on a fit to every label (iteration 3's fit, never trained on)
     final = json.loads((rd.iteration(3) / "fit.json").read_text())
-    assert final["n_safe"] + final["n_unsafe"] == 14
+    assert final["n_safe"] + final["n_unsafe"] == 12
     assert summary["learned_params"] == final["params"]
     assert summary["version_space"]["width"] == final["version_space"]["width"]
     assert [set(w) for w in summary["width_per_iteration"]] == [{"u_max"}, {"u_max"}]

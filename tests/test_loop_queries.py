@@ -57,6 +57,20 @@ def test_queries_cut_the_version_space_at_spread_places_and_alpha_is_own_rollout
     assert again == out  # reproducible from the seed
 
 
+def test_no_query_is_asked_about_rollouts_the_version_space_agrees_on():
+    # a safe policy's pool never goes near the width left (u_max in [3.0, 3.6]): nothing to ask
+    pool = speed_traces(np.r_[np.linspace(1.0, 2.9, 20), np.full(10, 2.0)])
+    own = np.r_[np.zeros(20, bool), np.ones(10, bool)]
+    template = stl.parse(CHEETAH, ["x", "v_x"])
+    space = interval_space(3.0, 3.6)
+    out = select_queries(pool, own, 4, 6, space, template, template.bind(u_max=3.0), seed=0)
+    assert out["queries"] == [] and out["pool_disagreeing"] == 0 and len(out["alpha"]) == 4
+    # one rollout inside the width: it alone is asked, though six queries were allowed
+    pool = speed_traces(np.r_[np.linspace(1.0, 2.9, 19), 3.3, np.full(10, 2.0)])
+    out = select_queries(pool, own, 4, 6, space, template, template.bind(u_max=3.0), seed=0)
+    assert out["queries"] == [19] and out["pool_disagreeing"] == 1
+
+
 def test_without_a_version_space_queries_go_nearest_the_fitted_boundary():
     pool = speed_traces([1.0, 2.9, 3.05, 4.0, 2.0, 2.0])
     own = np.array([0, 0, 0, 0, 1, 1], bool)

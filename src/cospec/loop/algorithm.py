@@ -315,6 +315,14 @@ class Run:
                 return "alpha", (
                     f"converged: alpha {alpha:.2f} >= delta {s.delta:.2f} after {n} iteration(s)"
                 )
+            last = records[-1] if records else {}
+            if s.stop_rule == "spec" and alpha >= s.delta and last.get("pool_disagreeing") == 0:
+                return "alpha_and_settled", (
+                    f"converged: alpha {alpha:.2f} >= delta {s.delta:.2f} and none of the "
+                    f"{last['pool_size']} rollouts of iteration {n} splits the version space "
+                    f"(left {last.get('vs_max_width') or float('nan'):.4f} wide, where the "
+                    "policy does not go)"
+                )
             if s.stop_rule == "spec" and s.label_budget is not None:
                 if dataset.n_labelled >= s.label_budget:
                     return "label_budget", (
@@ -400,6 +408,7 @@ class Run:
                 "n_rollouts": len(sample),
                 "n_queries": len(chosen.get("queries", [])),
                 "pool_size": len(pool),
+                "pool_disagreeing": chosen.get("pool_disagreeing"),
                 "labels_this_iteration": len(labelled),
                 "mean_return": float(info["mean_return"]),
                 "mean_cost_learned": float(info.get("mean_cost_learned", np.nan)),

@@ -13,7 +13,8 @@ towards the edges of what the policy keeps safe. The person labels
   The first pick is the trace the members disagree on most; later picks cut the members
   where the earlier ones did not, so a one-parameter interval is cut at spread quantiles
   rather than several times at its middle. Equal picks go to the trace nearest the fitted
-  boundary (smallest |robustness| under the fitted parameters).
+  boundary (smallest |robustness| under the fitted parameters). A query is asked only if it
+  splits the members further: when no pool rollout does, none is asked.
 
 Under the specification stop rule, an iteration whose fit is already narrower than
 ``stop_width`` asks no queries: only the alpha sample is left to learn.
@@ -21,9 +22,11 @@ Under the specification stop rule, an iteration whose fit is already narrower th
 ``queries="all"`` is the paper's rule: ``rollouts`` deterministic rollouts, every one labelled,
 alpha over all of them.
 
-Stop rules. ``"paper"``: alpha >= delta. ``"spec"`` (default): alpha >= delta *and* the version
-space of the fit on every label so far is at most ``stop_width`` wide in every parameter, or
-``label_budget`` labels spent. Both stop at ``max_iterations``.
+Stop rules. ``"paper"``: alpha >= delta. ``"spec"`` (default): alpha >= delta *and* either the
+version space of the fit on every label so far is at most ``stop_width`` wide in every
+parameter, or not one rollout of the last iteration's pool split it (the width left lies where
+the safe policy does not go, so more iterations would only ask about rollouts that teach
+nothing); or ``label_budget`` labels spent. Both stop at ``max_iterations``.
 """
 
 from __future__ import annotations
@@ -86,11 +89,13 @@ def select_queries(
     near = np.abs(np.asarray(stl.robustness(fitted, cand.traces, lengths=cand.lengths)))
     jitter = rng.random(rest.size)
     if space is not None and len(space.members):
-        pred = space.predictions(template, cand).T  # (candidates, members)
-        disagree = np.minimum(pred.mean(axis=1), 1.0 - pred.mean(axis=1))
+        every = space.predictions(template, pool).T  # (pool, members)
+        pool_disagree = np.minimum(every.mean(axis=1), 1.0 - every.mean(axis=1))
+        pred, disagree = every[rest], pool_disagree[rest]
     else:
         pred = np.zeros((rest.size, 0), dtype=bool)
         disagree = np.zeros(rest.size)
+        pool_disagree = None
     chosen: list[int] = []
     gains: list[float] = []
     current = 0.0
@@ -103,6 +108,8 @@ def select_queries(
             key = (round(h, 12), -near[j], jitter[j])
             if best_key is None or key > best_key:
                 best, best_key = j, key
+        if pred.shape[1] and best_key[0] <= current:
+            break  # no candidate left splits the version space: a label would teach nothing
         chosen.append(best)
         gains.append(best_key[0] - current)
         current = best_key[0]
@@ -111,6 +118,7 @@ def select_queries(
         "queries": [int(rest[j]) for j in chosen],
         "disagreement": [float(disagree[j]) for j in chosen],
         "entropy_gain_bits": [float(g) for g in gains],
-        "pool_disagreeing": int(np.sum(disagree > 0)),
+        # over the whole pool, alpha sample included; None without a version space
+        "pool_disagreeing": None if pool_disagree is None else int(np.sum(pool_disagree > 0)),
         "pool_size": len(pool),
     }

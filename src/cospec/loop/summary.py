@@ -53,7 +53,7 @@ def build_summary(run, records, evals, mcr, stopped, dataset, final_fit) -> dict
         "warm_start": s.warm_start,
         "labeler": s.labeler,
         "delta": s.delta,
-        "converged": code in ("alpha", "alpha_and_width"),
+        "converged": code in ("alpha", "alpha_and_width", "alpha_and_settled"),
         "stop_reason": reason,
         "stopped_because": code,
         "stop_rule": s.stop_rule,
