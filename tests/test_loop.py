@@ -87,17 +87,23 @@ PAPER_RULES = {"queries": "all", "stop_rule": "paper", "fit_polish": False}
 def test_the_spec_rule_stops_when_no_rollout_of_a_safe_policy_splits_the_version_space(tmp_path):
     from cospec.loop.algorithm import Run
 
-    loop = Run(tiny_settings(delta=0.9), tmp_path / "run", log=lambda m: None)
+    loop = Run(tiny_settings(delta=0.9, max_iterations=9), tmp_path / "run", log=lambda m: None)
     data = None  # the checks before a fit read the records (and the data only when empty)
     rec = {"iteration": 1, "alpha": 1.0, "pool_size": 9, "pool_disagreeing": 0, "vs_max_width": 0.3}
-    code, why = loop.stop_reason([rec], data)
-    assert code == "alpha_and_settled" and "none of the 9 rollouts" in why
-    assert loop.stop_reason([{**rec, "pool_disagreeing": 2}], data) is None  # more to ask
-    assert loop.stop_reason([{**rec, "alpha": 0.8}], data) is None  # the policy is not safe yet
+    asked = {**rec, "pool_disagreeing": 2}
+    assert loop.stop_reason([asked, rec], data) is None  # one quiet iteration: patience 2
+    code, why = loop.stop_reason([asked, rec, rec], data)
+    assert code == "alpha_and_settled" and "last 2 iterations' pools (9 each)" in why
+    assert loop.stop_reason([rec, asked], data) is None  # the last pool had more to ask
+    assert loop.stop_reason([rec, {**rec, "alpha": 0.8}], data) is None  # not safe yet
     old = {k: v for k, v in rec.items() if k != "pool_disagreeing"}  # a run from before
-    assert loop.stop_reason([old], data) is None
-    paper = Run(tiny_settings(stop_rule="paper", queries="all"), tmp_path / "p", log=print)
-    assert paper.stop_reason([{**rec, "alpha": 0.8}], data) is None
+    assert loop.stop_reason([old, old], data) is None
+    once = Run(tiny_settings(settle_patience=1, max_iterations=9), tmp_path / "o", log=print)
+    assert once.stop_reason([rec], data)[0] == "alpha_and_settled"
+    never = Run(tiny_settings(settle_patience=0, max_iterations=9), tmp_path / "n", log=print)
+    assert never.stop_reason([rec, rec, rec], data) is None
+    with pytest.raises(ConfigError, match="settle_patience"):
+        tiny_settings(settle_patience=-1)
 
 
 @pytest.mark.slow

@@ -315,13 +315,18 @@ class Run:
                 return "alpha", (
                     f"converged: alpha {alpha:.2f} >= delta {s.delta:.2f} after {n} iteration(s)"
                 )
-            last = records[-1] if records else {}
-            if s.stop_rule == "spec" and alpha >= s.delta and last.get("pool_disagreeing") == 0:
+            k = s.settle_patience
+            recent = records[-k:] if k else []
+            settled = len(recent) == k > 0 and all(
+                r["alpha"] >= s.delta and r.get("pool_disagreeing") == 0 for r in recent
+            )
+            if s.stop_rule == "spec" and settled:
+                last = records[-1]
                 return "alpha_and_settled", (
-                    f"converged: alpha {alpha:.2f} >= delta {s.delta:.2f} and none of the "
-                    f"{last['pool_size']} rollouts of iteration {n} splits the version space "
+                    f"converged: alpha >= delta {s.delta:.2f} and no rollout of the last {k} "
+                    f"iterations' pools ({last['pool_size']} each) splits the version space "
                     f"(left {last.get('vs_max_width') or float('nan'):.4f} wide, where the "
-                    "policy does not go)"
+                    f"policy does not go), after {n} iteration(s)"
                 )
             if s.stop_rule == "spec" and s.label_budget is not None:
                 if dataset.n_labelled >= s.label_budget:

@@ -24,9 +24,10 @@ alpha over all of them.
 
 Stop rules. ``"paper"``: alpha >= delta. ``"spec"`` (default): alpha >= delta *and* either the
 version space of the fit on every label so far is at most ``stop_width`` wide in every
-parameter, or not one rollout of the last iteration's pool split it (the width left lies where
-the safe policy does not go, so more iterations would only ask about rollouts that teach
-nothing); or ``label_budget`` labels spent. Both stop at ``max_iterations``.
+parameter, or the last ``settle_patience`` iterations were safe and not one rollout of their
+pools split it (the width left lies where the safe policy does not go, so more iterations
+would only ask about rollouts that teach nothing); or ``label_budget`` labels spent. Both stop
+at ``max_iterations``.
 """
 
 from __future__ import annotations

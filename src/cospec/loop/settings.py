@@ -56,6 +56,8 @@ class LoopSettings:
     # spent | paper: alpha >= delta
     stop_width: float = 0.03  # spec: the version space's width in every parameter at most this
     label_budget: int | None = None  # spec: stop once this many labels (initial included) exist
+    settle_patience: int = 2  # spec: stop after this many safe iterations in a row whose pools
+    #   held no rollout the version space disagreed on (0: never stop for that)
     eval_episodes: int = 50  # final rollouts per method for return, cost and safe fraction
     animate_every: int = 0  # >0: render every n-th step of each rollout into a GIF for labellers
     rl_overrides: dict[str, Any] = field(default_factory=dict)  # TD3Config fields to change
@@ -121,6 +123,10 @@ class LoopSettings:
         ):
             raise ConfigError(
                 f"label_budget must be a positive integer or null, got {self.label_budget!r}"
+            )
+        if not isinstance(self.settle_patience, int) or self.settle_patience < 0:
+            raise ConfigError(
+                f"settle_patience must be an integer >= 0, got {self.settle_patience!r}"
             )
         if not isinstance(self.fit_polish, bool):
             raise ConfigError(f"fit_polish must be true or false, got {self.fit_polish!r}")
