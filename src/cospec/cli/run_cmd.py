@@ -93,6 +93,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_command)
 
 
+# run options that are LoopSettings fields of the same name (settings_for treats None as unset)
+_PASSED_AS_IS = (
+    "labeler", "baselines", "baseline_steps", "warm_start", "max_iterations", "first_steps",
+    "later_steps", "rollouts", "eval_episodes", "checkpoint_every", "initial_traces",
+    "animate_every",
+)  # fmt: skip
+
+
 def settings_from_args(args: argparse.Namespace, case_ref: str, seed: int):
     """The LoopSettings that the run options in ``args`` ask for, for one case and seed."""
     import dataclasses
@@ -112,18 +120,7 @@ def settings_from_args(args: argparse.Namespace, case_ref: str, seed: int):
         args.preset,
         case_ref=case_ref,
         seed=seed,
-        labeler=args.labeler,
-        baselines=args.baselines,
-        baseline_steps=args.baseline_steps,
-        warm_start=args.warm_start,
-        max_iterations=args.max_iterations,
-        first_steps=args.first_steps,
-        later_steps=args.later_steps,
-        rollouts=args.rollouts,
-        eval_episodes=args.eval_episodes,
-        checkpoint_every=args.checkpoint_every,
-        initial_traces=args.initial_traces,
-        animate_every=args.animate_every,
+        **{name: getattr(args, name) for name in _PASSED_AS_IS},
         **query_overrides(args),
     )
     if overrides:

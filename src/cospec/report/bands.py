@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from cospec.report.data import METHOD_LABELS, fits, summary, training_curves
-from cospec.report.figures import COLORS, _save, plt
+from cospec.report.figures import COLORS, _save, draw_safe_bars, plt
 
 
 def _band(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, ...]:
@@ -95,20 +95,8 @@ def safe_bars(run_dirs: list[Path], out: Path) -> Path:
               for m in names]  # fmt: skip
     mean = [float(np.mean(v)) for v in values]
     std = [float(np.std(v)) for v in values]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    bars = ax.bar([METHOD_LABELS[m] for m in names], mean, yerr=std, capsize=4,
-                  color=[COLORS[m] for m in names])  # fmt: skip
-    for bar, m, s in zip(bars, mean, std):
-        ax.text(bar.get_x() + bar.get_width() / 2, min(m + s, 100) + 2, f"{m:.0f}±{s:.0f}%",
-                ha="center", fontsize=8)  # fmt: skip
-    ax.axhline(100 * sums[0]["delta"], color="0.4", ls="--", lw=1,
-               label=f"delta = {sums[0]['delta']:.0%}")  # fmt: skip
-    ax.set_ylim(0, 115)
-    ax.set_ylabel("safe rollouts (%)")
-    ax.set_title(f"{sums[0]['case']}: safe traces of the final policies, {len(sums)} seed(s)")
-    ax.legend(fontsize=8)
-    plt.setp(ax.get_xticklabels(), fontsize=8)
-    return _save(fig, out / "safe_traces.png")
+    title = f"{sums[0]['case']}: safe traces of the final policies, {len(sums)} seed(s)"
+    return draw_safe_bars(names, mean, std, sums[0]["delta"], title, out)
 
 
 def bo_bands(run_dirs: list[Path], out: Path) -> Path:

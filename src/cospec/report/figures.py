@@ -79,22 +79,33 @@ def policy_curves(run_dir: Path, out: Path) -> Path:
     return _save(fig, out / "policy_learning_curves.png")
 
 
+def draw_safe_bars(names, values, errors, delta: float, title: str, out: Path) -> Path:
+    """The safe-rollout bar chart: percentages per method, with error bars when ``errors``."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    bars = ax.bar([METHOD_LABELS[m] for m in names], values, yerr=errors,
+                  capsize=0 if errors is None else 4, color=[COLORS[m] for m in names])  # fmt: skip
+    for i, (bar, v) in enumerate(zip(bars, values)):
+        if errors is None:
+            y, text, size = v + 1, f"{v:.0f}%", 10
+        else:
+            y, text, size = min(v + errors[i], 100) + 2, f"{v:.0f}±{errors[i]:.0f}%", 8
+        ax.text(bar.get_x() + bar.get_width() / 2, y, text, ha="center", fontsize=size)
+    ax.axhline(100 * delta, color="0.4", ls="--", lw=1, label=f"delta = {delta:.0%}")
+    ax.set_ylim(0, 110 if errors is None else 115)
+    ax.set_ylabel("safe rollouts (%)")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    plt.setp(ax.get_xticklabels(), fontsize=8)
+    return _save(fig, out / "safe_traces.png")
+
+
 def safe_bars(run_dir: Path, out: Path) -> Path:
     """Percentage of safe traces among the final rollouts of each method."""
     s = summary(run_dir)
     names = [m for m in METHOD_LABELS if m in s["methods"]]
     values = [100 * (s["methods"][m]["safe_fraction"] or 0.0) for m in names]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    bars = ax.bar([METHOD_LABELS[m] for m in names], values, color=[COLORS[m] for m in names])
-    for bar, v in zip(bars, values):
-        ax.text(bar.get_x() + bar.get_width() / 2, v + 1, f"{v:.0f}%", ha="center")
-    ax.axhline(100 * s["delta"], color="0.4", ls="--", lw=1, label=f"delta = {s['delta']:.0%}")
-    ax.set_ylim(0, 110)
-    ax.set_ylabel("safe rollouts (%)")
-    ax.set_title(f"{s['case']}: safe traces of the final policies")
-    ax.legend(fontsize=8)
-    plt.setp(ax.get_xticklabels(), fontsize=8)
-    return _save(fig, out / "safe_traces.png")
+    title = f"{s['case']}: safe traces of the final policies"
+    return draw_safe_bars(names, values, None, s["delta"], title, out)
 
 
 def alpha_curve(run_dir: Path, out: Path) -> Path:
