@@ -4,9 +4,10 @@ For each case study: label the paper's traces with the true STL (the oracle), fi
 on (a) the paper's initial 10 + 10, (b) a random half, (c) all traces, and print learned vs true
 parameters, the parameter error (hazards matched by the Hungarian method for goal) and the
 balanced misclassification rate on the fitting traces and on the traces not used for fitting.
-The three selection rules among tied evaluations come from the same BO run (margin: the boundary
-furthest from the nearest correctly classified trace; tight: the boundary closest to the safe
-traces; none: the paper's plain first-found argmin), so they differ only in that choice. The peer is the paper's
+The four selection rules among tied evaluations come from the same BO run (centre: the one
+nearest the version space's centre, the loop's default; margin: the boundary furthest from the
+nearest correctly classified trace; tight: the boundary closest to the safe traces; none: the
+paper's plain first-found argmin), so they differ only in that choice. The peer is the paper's
 own learned values (its Table "Learned and True STLs"); the ratio is paper error / our error.
 
     .venv/bin/python benchmarks/mining_accuracy.py [--cases circle goal] [--seeds 0 1 2]
@@ -40,7 +41,7 @@ PAPER_LEARNED = {
         )
     ),
 }  # fmt: skip
-RULES = ("margin", "tight", "none")
+RULES = ("centre", "margin", "tight", "none")
 TARGET = {"circle": 0.05, "halfcheetah_velocity": 0.05, "goal": 0.1}
 
 
@@ -58,12 +59,20 @@ def mcr_of(formula, ts: TraceSet, params: dict) -> float:
     return float(mcr_from_robustness(robustness_matrix(formula, ts, P)[0], ts.labels))
 
 
-def choices(history: list[dict]) -> dict[str, dict]:
-    """The parameters each tie-break rule picks from the same evaluations."""
+def choices(res) -> dict[str, dict]:
+    """The parameters each tie-break rule picks from the same evaluations of fit ``res``."""
+    history = res.history
     best = min(h["mcr"] for h in history)
     tied = [h for h in history if h["mcr"] == best]
     inf = float("inf")
+    centre, bounds = res.version_space["centre"], res.bounds
+
+    def off_centre(h: dict) -> float:
+        return sum(((v - centre[p]) / (bounds[p][1] - bounds[p][0])) ** 2
+                   for p, v in h["params"].items())  # fmt: skip
+
     return {
+        "centre": min(tied, key=off_centre)["params"],
         "margin": max(tied, key=lambda h: h["margin"])["params"],  # max keeps the first
         "tight": min(tied, key=lambda h: inf if h["slack"] is None else h["slack"])["params"],
         "none": tied[0]["params"],
@@ -113,8 +122,8 @@ def main(argv: list[str] | None = None) -> int:
                     mask = splits(ts, seed)[split_name]
                     fit_set, rest = ts.select(mask), ts.select(~mask)
                     res = fit(formula, fit_set, case.bounds, method=method, budget=budget,
-                              n_init=n_init, seed=seed, tiebreak="margin")  # fmt: skip
-                    for rule, params in choices(res.history).items():
+                              n_init=n_init, seed=seed, tiebreak="centre")  # fmt: skip
+                    for rule, params in choices(res).items():
                         err = error_of(name, params, true)
                         row = {
                             "case": name, "split": split_name, "method": method, "seed": seed,

@@ -62,6 +62,8 @@ def test_stl_eval_on_the_paper_traces(capsys):
         (["run", "circle", "--checkpoint-every", "0"], "checkpoint_every"),
         (["run", "circle", "--paper-rules", "--queries", "disagreement"],
          "--paper-rules contradicts --queries"),
+        (["run", "circle", "--paper-rules", "--tiebreak", "centre"],
+         "--paper-rules contradicts --tiebreak"),
         (["run", "circle", "--n-queries", "0"], "n_queries must be a positive integer"),
         (["run", "circle", "--label-budget", "0"], "label_budget must be a positive integer"),
     ],

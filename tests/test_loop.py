@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from cospec.cli.run_cmd import PAPER_RULES
 from cospec.errors import ConfigError
 from cospec.labeling import OracleLabeler
 from cospec.loop import LoopSettings, run
@@ -79,9 +80,6 @@ def test_output_directory_must_be_new_or_resumed(tmp_path):
         )
     with pytest.raises(ConfigError, match="holds no run"):
         run(None, tmp_path / "nothing", resume=True, progress=False)
-
-
-PAPER_RULES = {"queries": "all", "stop_rule": "paper", "fit_polish": False}
 
 
 def test_the_spec_rule_stops_when_no_rollout_of_a_safe_policy_splits_the_version_space(tmp_path):

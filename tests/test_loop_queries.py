@@ -97,3 +97,9 @@ def test_query_settings_errors_name_the_field():
     old = LoopSettings.from_dict({"case": "circle"})
     assert (old.queries, old.stop_rule, old.fit_polish) == ("all", "paper", False)
     assert LoopSettings(case="circle").queries == "disagreement"
+    # and those written before the tie-break was a setting under the rule they ran with
+    assert old.fit_tiebreak == "tight"
+    assert LoopSettings.from_dict({"case": "circle", "queries": "all"}).fit_tiebreak == "tight"
+    assert LoopSettings(case="circle").fit_tiebreak == "centre"
+    with pytest.raises(ConfigError, match="fit_tiebreak must be one of centre"):
+        LoopSettings(**base, fit_tiebreak="middle")

@@ -431,3 +431,42 @@ def test_version_space_disagreement_marks_traces_inside_the_gap() -> None:
     probe = TraceSet(("x", "v_x"), np.stack([np.cumsum(pv, 1), pv], -1))
     d = vs.disagreement(stl.parse(CHEETAH, ["x", "v_x"]), probe)
     assert d[0] == 0.0 and d[2] == 0.0 and d[1] > 0.2
+
+
+def test_centre_tiebreak_sits_in_the_middle_of_each_gap_where_tight_hugs_the_safe_data() -> None:
+    # Safe walks keep inside [-0.7, 0.5]; each unsafe walk crosses one side by far, so the
+    # labels leave x_neg anywhere in (-1.5, -0.7) and x_pos anywhere in (0.5, 1.7).
+    rng = np.random.default_rng(3)
+    t = np.sin(np.linspace(0, 2 * np.pi, 40))[None]
+    safe_amp = rng.uniform(0.2, 1.0, 20)[:, None]
+    safe = np.where(t < 0, 0.7 * t, 0.5 * t) * safe_amp
+    left = np.minimum(t, 0) * rng.uniform(1.5, 1.9, 10)[:, None]
+    right = np.maximum(t, 0) * rng.uniform(1.7, 1.9, 10)[:, None]
+    x = np.vstack([safe, left, right])
+    ts = TraceSet(("x", "y"), np.stack([x, np.zeros_like(x)], -1))
+    labels = np.r_[np.ones(20), np.zeros(20)].astype(np.int8)
+    ts = ts.with_labels(labels, labeler="oracle")
+    gap_neg = (-1.5, float(-(0.7 * safe_amp).max()))
+    gap_pos = (float((0.5 * safe_amp).max()), 1.7)
+    b = {"x_neg": (-2, 0), "x_pos": (0, 2)}
+    runs = {tb: fit(CIRCLE, ts, b, budget=30, n_init=20, seed=1, tiebreak=tb)
+            for tb in ("centre", "tight")}  # fmt: skip
+    mid = np.array([np.mean(gap_neg), np.mean(gap_pos)])
+    err = {tb: np.abs(np.array([r.params["x_neg"], r.params["x_pos"]]) - mid)
+           for tb, r in runs.items()}  # fmt: skip
+    for r in runs.values():
+        assert r.mcr == 0.0
+    assert err["centre"].max() < 0.1  # within a tenth of both gaps' middles
+    assert err["tight"].max() > 0.25  # tight stays at the safe data on at least one side
+    c = runs["centre"]
+    assert c.space.centre["x_neg"] == pytest.approx(c.params["x_neg"])  # the centre itself fits
+    assert [h["phase"] for h in c.history].count("version-space-centre") == 1
+    # the centre is kept with the version space, and read back from an older file without it
+    from cospec.mining.version_space import VersionSpace
+
+    d = c.version_space
+    assert set(d["centre"]) == {"x_neg", "x_pos"}
+    old = VersionSpace.from_dict({k: v for k, v in d.items() if k != "centre"})
+    assert old.centre["x_pos"] == pytest.approx(np.mean(np.asarray(d["members"])[:, 1]))
+    with pytest.raises(ConfigError, match="centre.*version space"):
+        fit(CIRCLE, ts, b, budget=4, tiebreak="centre", version_space=False)

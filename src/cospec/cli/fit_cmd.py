@@ -8,6 +8,7 @@ import sys
 from typing import Any
 
 from cospec.errors import ConfigError
+from cospec.mining.problem import TIEBREAKS
 
 
 def register(subparsers: Any) -> None:
@@ -43,7 +44,7 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument(
         "--tiebreak",
-        choices=("margin", "tight", "none"),
+        choices=TIEBREAKS,
         help="rule among equally good evaluations (default: fit's, see docs/mining.md)",
     )
     p.add_argument(

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from cospec.cli.train_cmd import add_device_option
 from cospec.errors import ConfigError
+from cospec.mining.problem import TIEBREAKS
 
 LABELERS = ("oracle", "terminal", "folder", "web")
 
@@ -68,8 +69,12 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="spec: largest version-space width per parameter to stop at (default 0.03)")  # fmt: skip
     q.add_argument("--label-budget", type=int, default=None,
                    help="spec: stop once this many labels exist (initial ones included)")  # fmt: skip
+    q.add_argument("--tiebreak", choices=TIEBREAKS, default=None, dest="fit_tiebreak",
+                   help="which of equally good fits the loop trains under: centre (default; "
+                   "the version space's centre), tight, margin, none (docs/mining.md)")  # fmt: skip
     q.add_argument("--paper-rules", action="store_true",
-                   help="the paper's loop: --queries all --stop-rule paper, no gradient polish")  # fmt: skip
+                   help="the paper's loop: --queries all --stop-rule paper, no gradient "
+                   "polish, the first of equally good fits")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_device_option(p)
 
@@ -179,16 +184,19 @@ def query_overrides(args: argparse.Namespace) -> dict:
         "stop_rule": args.stop_rule,
         "stop_width": args.stop_width,
         "label_budget": args.label_budget,
+        "fit_tiebreak": args.fit_tiebreak,
     }
     if args.paper_rules:
         clash = [k for k in ("queries", "stop_rule") if out[k] not in (None, PAPER_RULES[k])]
+        if out["fit_tiebreak"] not in (None, PAPER_RULES["fit_tiebreak"]):
+            clash.append("tiebreak")
         if clash:
             raise ConfigError(f"--paper-rules contradicts --{clash[0].replace('_', '-')}")
         out.update(PAPER_RULES)
     return out
 
 
-PAPER_RULES = {"queries": "all", "stop_rule": "paper", "fit_polish": False}
+PAPER_RULES = {"queries": "all", "stop_rule": "paper", "fit_polish": False, "fit_tiebreak": "none"}
 
 
 def _stored(out: Path) -> dict:

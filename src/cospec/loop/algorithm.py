@@ -137,6 +137,7 @@ class Run:
             seed=s.seed * FIT_SEED + k,
             progress=self.progress,
             polish=s.fit_polish,
+            tiebreak=s.fit_tiebreak,
             version_space=VersionSpaceSettings(tolerance=float(s.version_tolerance)),
         )
         result.save(path)

@@ -9,6 +9,7 @@ from typing import Any
 from cospec.envs.case import FIT_METHODS, PRESET_NAMES
 from cospec.errors import ConfigError
 from cospec.loop.queries import QUERY_RULES, STOP_RULES
+from cospec.mining.problem import TIEBREAKS
 
 PRESETS = PRESET_NAMES
 # Env steps of iteration 1 and of each later (warm-started) iteration, where the case says
@@ -43,6 +44,8 @@ class LoopSettings:
     fit_n_init: int = 50  # of which initial Sobol points
     fit_method: str = "bo"  # upper-level optimiser: bo (the paper's GP + EI) | bo_blocks | random
     fit_polish: bool = True  # after BO, a gradient polish of a smoothed rate (False: the paper's)
+    fit_tiebreak: str = "centre"  # among equally good fits: centre (of the version space) | tight
+    # (hug the safe traces) | margin | none (the first found, the paper's); docs/mining.md
     version_tolerance: float = 0.0  # version space: parameters within this rate of the best
     queries: str = "disagreement"  # who is asked: disagreement (version-space queries from a
     # pool plus a random alpha sample of the policy's rollouts) | all (the paper's: all n_R)
@@ -98,6 +101,10 @@ class LoopSettings:
             raise ConfigError(
                 f"fit_method must be one of {', '.join(FIT_METHODS)}, got {self.fit_method!r}"
             )
+        if self.fit_tiebreak not in TIEBREAKS:
+            raise ConfigError(
+                f"fit_tiebreak must be one of {', '.join(TIEBREAKS)}, got {self.fit_tiebreak!r}"
+            )
         if self.fit_n_init > self.fit_budget:
             raise ConfigError(
                 f"fit_n_init ({self.fit_n_init}) must not exceed fit_budget ({self.fit_budget})"
@@ -152,13 +159,17 @@ class LoopSettings:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LoopSettings:
         """Settings from a dict; one written before query selection existed keeps the paper's
-        rules (label all rollouts, stop on alpha, no polish), so its run resumes as it began."""
+        rules (label all rollouts, stop on alpha, no polish), one written before the fit's
+        tie-break was a setting keeps the rule it ran with ("tight"), so a run resumes as it
+        began."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ConfigError(f"unknown run setting(s): {', '.join(unknown)}")
         if "queries" not in data:
             data = {"queries": "all", "stop_rule": "paper", "fit_polish": False, **data}
+        if "fit_tiebreak" not in data:
+            data = {"fit_tiebreak": "tight", **data}
         return cls(**data)
 
 

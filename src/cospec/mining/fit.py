@@ -94,7 +94,9 @@ def fit(
     initial Sobol design, default half the budget. ``tiebreak``: among the evaluations that
     reach the best rate, "margin" takes the one whose boundary is furthest from the nearest
     correctly classified trace, "tight" the one closest to the safe traces (the most
-    restrictive), "none" the first one found (the paper's plain argmin). ``shaping``: "hinge"
+    restrictive), "centre" the one nearest the centre of the version space (needs
+    ``version_space``; the centre itself is evaluated and taken when it fits as well), "none"
+    the first one found (the paper's plain argmin). ``shaping``: "hinge"
     lets the search see how wrong misclassified traces are (the result is still chosen by the
     rate), "none" searches the plain rate. ``polish``: after the search, descend a smoothed
     rate from its best points (:mod:`.polish`; True for the default settings; off by default,
@@ -125,6 +127,10 @@ def fit(
     for part in (polish_s, vs_s):
         if part is not None:
             part.validate()
+    if tiebreak == "centre" and vs_s is None:
+        raise ConfigError(
+            'tiebreak "centre" needs the version space; do not pass version_space=False'
+        )
 
     formula = _as_formula(template, traceset.signals)
     names = tuple(formula.parameters)
@@ -151,6 +157,11 @@ def fit(
         t0 = time.perf_counter()
         vs = sample_version_space(problem, vs_s, seed=seed)
         phase += ["version-space"] * len(vs.members)
+        if tiebreak == "centre":
+            centre = np.array([vs.centre[n] for n in names])
+            problem.evaluate(centre[None])
+            phase.append("version-space-centre")
+            problem.centre = centre
         space = vs.to_dict()
         timing["version_space_s"] = time.perf_counter() - t0
     i = problem.best()  # over search, polish and the version space's members

@@ -25,7 +25,7 @@ from cospec.traces import TraceSet
 
 __all__ = ["Problem", "SearchRun", "select", "tiebreak_scores", "TIEBREAKS"]
 
-TIEBREAKS = ("margin", "tight", "none")
+TIEBREAKS = ("centre", "margin", "tight", "none")
 
 
 @dataclass
@@ -40,9 +40,11 @@ def tiebreak_scores(tiebreak: str, margin: np.ndarray, slack: np.ndarray) -> np.
     """Secondary score of each evaluation (higher is better) under a tie-break rule.
 
     "margin": the margin itself; "tight": minus the slack (the tighter, the better); "none":
-    zero (the earliest of equal rates wins).
+    zero (the earliest of equal rates wins). "centre" ranks by closeness to the version space's
+    centre (:attr:`Problem.centre`); until that centre is known (during the search) it ranks
+    as "margin" does, the middle of the gap being the nearest stand-in.
     """
-    if tiebreak == "margin":
+    if tiebreak in ("margin", "centre"):
         return np.asarray(margin, dtype=np.float64)
     if tiebreak == "tight":
         return -np.asarray(slack, dtype=np.float64)
@@ -85,6 +87,9 @@ class Problem:
         self._rate: list[np.ndarray] = []
         self._margin: list[np.ndarray] = []
         self._slack: list[np.ndarray] = []
+        # The version space's centre (original units), set once it is sampled; the "centre"
+        # tie-break ranks by the distance to it.
+        self.centre: np.ndarray | None = None
 
     @property
     def k(self) -> int:
@@ -133,6 +138,10 @@ class Problem:
 
     @property
     def scores(self) -> np.ndarray:
+        if self.tiebreak == "centre" and self.centre is not None:
+            # minus the distance in the unit cube, so every parameter counts by its range
+            d = (self.X - self.centre) / (self.hi - self.lo)
+            return -np.sqrt((d * d).sum(axis=1))
         return tiebreak_scores(self.tiebreak, self.margins, self.slacks)
 
     def n_evaluations(self) -> int:

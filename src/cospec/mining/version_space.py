@@ -8,7 +8,9 @@ one lands inside, so the chain never leaves the set and reaches slivers as thin 
 make them. All chains propose in one batched robustness call.
 
 The width of a parameter is the spread (max - min) of its values over the members: how far the
-labels so far leave that parameter undetermined. Where members disagree about a trace (some
+labels so far leave that parameter undetermined. The centre is the members' mean: the chains'
+states are spread evenly over the set, so it estimates the set's centre of mass, the point
+that errs least towards any side the labels leave open. Where members disagree about a trace (some
 predict it safe, some unsafe), a label on it would cut the set: that is what query selection
 asks about (:meth:`VersionSpace.disagreement`).
 
@@ -17,7 +19,7 @@ Imports numpy only.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -63,6 +65,7 @@ class VersionSpace:
     tolerance: float
     n_members: int  # members found (qualifying evaluations + accepted sampler states)
     evaluations: int  # objective evaluations the sampler made
+    centre: dict[str, float] = field(default_factory=dict)  # mean over all members
 
     @property
     def width(self) -> dict[str, float]:
@@ -94,20 +97,25 @@ class VersionSpace:
             "tolerance": self.tolerance,
             "n_members": self.n_members,
             "evaluations": self.evaluations,
+            "centre": dict(self.centre),
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> VersionSpace:
         names = tuple(d["names"])
+        members = np.asarray(d["members"], dtype=np.float64).reshape(-1, len(names))
+        # a file written before the centre was kept: the mean of the members it stored
+        centre = d.get("centre") or dict(zip(names, members.mean(axis=0).tolist()))
         return cls(
             names=names,
-            members=np.asarray(d["members"], dtype=np.float64).reshape(-1, len(names)),
+            members=members,
             lo={k: float(v) for k, v in d["lo"].items()},
             hi={k: float(v) for k, v in d["hi"].items()},
             best_rate=float(d["best_rate"]),
             tolerance=float(d["tolerance"]),
             n_members=int(d["n_members"]),
             evaluations=int(d["evaluations"]),
+            centre={k: float(v) for k, v in centre.items()},
         )
 
 
@@ -196,4 +204,5 @@ def sample_version_space(
         tolerance=float(s.tolerance),
         n_members=len(members),
         evaluations=evaluations,
+        centre={n: float(v) for n, v in zip(names, members.mean(axis=0))},
     )
