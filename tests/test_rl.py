@@ -545,3 +545,62 @@ def test_a_gpu_checkpoint_loads_on_the_cpu_and_back(tmp_path):
     back = Agent.load(cpu.save(tmp_path / "cpu.pt"), device="cuda")
     assert back.device.type == "cuda"
     assert back.update().keys() == cpu.update().keys()
+
+
+# ---------------------------------------------------------------- policy selection
+CIRCLE_WIDE = "G(not((x < -100) or (x > 100)))"  # no episode can break it: every check qualifies
+
+
+def test_selection_hands_back_the_best_safe_check_and_resumes_exactly(tmp_path, monkeypatch):
+    import json
+
+    from cospec.rl.collector import SELECT_SEED_BASE, Collector
+
+    cfg = tiny(select_every=200, select_episodes=1)
+    whole = train("circle", CIRCLE_WIDE, 600, cfg, seed=4, progress=False, out_dir=tmp_path / "a")
+    rec = json.loads((tmp_path / "a" / "selection.json").read_text())
+    assert [c["env_steps"] for c in rec["checks"]] == [200, 400, 600]
+    assert all(c["safe"] for c in rec["checks"]) and rec["reason"] == "best safe check"
+    best = max(rec["checks"], key=lambda c: c["return"])
+    assert rec["selected_env_steps"] == best["env_steps"]
+    assert rec["replaced_last"] == (best["env_steps"] != 600)
+    # the policy handed back is the selected one: it repeats the check's return exactly
+    again = whole.evaluate(1, seed=SELECT_SEED_BASE + whole.seed)
+    assert float(again.returns[0]) == pytest.approx(rec["selected_return"], abs=1e-9)
+    assert whole.collector_state["selection"] is None  # a warm start begins its own checks
+
+    # a crash after the checkpoint at 400 steps: the resumed training selects as the whole did
+    step = Collector.step
+
+    def crash_at_450(self):
+        if self.agent.total_steps == 450:
+            raise KeyboardInterrupt
+        step(self)
+
+    monkeypatch.setattr(Collector, "step", crash_at_450)
+    with pytest.raises(KeyboardInterrupt):
+        train("circle", CIRCLE_WIDE, 600, cfg, seed=4, progress=False, out_dir=tmp_path / "b",
+              checkpoint_every=400)  # fmt: skip
+    monkeypatch.setattr(Collector, "step", step)
+    cut = Agent.load(tmp_path / "b" / "checkpoint.pt")
+    assert cut.total_steps == 400 and len(cut.collector_state["selection"]["checks"]) == 2
+    resumed = train("circle", CIRCLE_WIDE, 200, agent=cut, progress=False, out_dir=tmp_path / "b")
+    assert json.loads((tmp_path / "b" / "selection.json").read_text()) == rec
+    _assert_same_agent(whole, resumed)
+
+
+def test_selection_keeps_the_last_policy_when_no_check_is_safe_and_needs_a_case(tmp_path):
+    import json
+
+    never = "G(not(x < 100))"  # every state breaks it
+    cfg = tiny(select_every=150, select_episodes=1)
+    train("circle", never, 300, cfg, progress=False, out_dir=tmp_path)
+    rec = json.loads((tmp_path / "selection.json").read_text())
+    assert [c["safe"] for c in rec["checks"]] == [False, False]
+    assert rec["reason"].startswith("no check was safe") and not rec["replaced_last"]
+    assert rec["selected_env_steps"] == 300
+    with pytest.raises(ConfigError, match="select_every"):
+        train(Cheetah(max_steps=50), formula("G(not(v > 0.2))"), 100,
+              tiny(select_every=50), progress=False)  # fmt: skip
+    with pytest.raises(ConfigError, match="select_episodes"):
+        tiny(select_episodes=0)

@@ -73,6 +73,10 @@ _CIRCLE_COST = {
     # constrained from the start the point never learns to move (lambda 111 at cost 0 after
     # 110k steps with the paper's multiplier); 30k unconstrained steps teach it to circle first
     "lambda_warmup_steps": 30_000,
+    # its policy swings with lambda (circling one epoch, standing still the next): each training
+    # hands back the best of its policies checked every 10k steps that kept 5 episodes safe
+    "select_every": 10_000,
+    "select_episodes": 5,
 }
 _GOAL_COST = {"cost_margin": 0.1, "cost_limit": 5.0, "pid_integral_clip": 5.0}  # metres; of 1000
 

@@ -10,6 +10,15 @@ reset seeds.
 
 With ``num_envs`` N > 1 the envs step together: one batched actor call per step, then each env
 steps in turn and adds its transition, so an env's episode sits in the buffer with stride N.
+
+With ``select_every`` > 0 the collector checks the policy every that many env steps of a
+training and at its end: ``select_episodes`` deterministic episodes on a separate env, always
+from the same reset seeds. A policy qualifies when none of those episodes breaks the agent's
+formula (its plain indicator, the paper's cost); the training hands back the qualifying policy
+with the highest mean return, or the last one when none qualified. TD3-Lagrangian's policy swings
+with its multiplier (a circle point that circles one epoch stands still the next), and this keeps
+the swing's low point from being what a training returns. The checks so far and the best
+policy's weights live in the collector's state, so a resumed training selects as an unbroken one.
 """
 
 from __future__ import annotations
@@ -24,6 +33,10 @@ import numpy as np
 from cospec.rl.costs import formula_costs
 from cospec.rl.metrics import MetricsWriter
 from cospec.rl.td3 import Agent, TrainingDivergedError
+
+# reset seeds of the selection checks: apart from training (agent.rng) and evaluation seeds
+SELECT_SEED_BASE = 1_500_000_000
+SELECTION_NAME = "selection.json"
 
 
 def _signal(info: dict[str, Any]) -> np.ndarray:
@@ -66,6 +79,9 @@ class Collector:
         self.checkpoint_every = checkpoint_every
         saved = agent.collector_state or {}
         self.epoch_stats: dict[str, Any] = saved.get("epoch_stats") or {}
+        # the checks of the training under way (None: none begun, or the last one has ended)
+        self.selection: dict[str, Any] | None = saved.get("selection")
+        self._check_env: Any = None
         self.episodes: list[dict[str, Any]] = []
         self.obs = np.zeros((len(self.envs), agent.obs_dim), dtype=np.float32)
         old = list(saved.get("episodes") or [])
@@ -159,6 +175,60 @@ class Collector:
         self.epoch_stats = {}
         return row
 
+    # ------------------------------------------------------------------ policy selection
+    def _check(self) -> None:
+        """Run the policy on the check episodes; keep its weights if it is the best so far."""
+        from cospec.rl.evaluate import evaluate
+
+        agent = self.agent
+        if self._check_env is None:
+            from cospec.rl.evaluate import eval_env
+
+            self._check_env, _ = eval_env(agent, False, None)  # closed at the end of run()
+        res = evaluate(agent, agent.config.select_episodes, seed=SELECT_SEED_BASE + agent.seed,
+                       env=self._check_env)  # fmt: skip
+        cost = res.costs.get("learned")
+        safe = True if cost is None else bool(np.all(cost == 0))
+        mean_return = float(np.mean(res.returns))
+        sel = self.selection
+        sel["checks"].append(
+            {
+                "env_steps": int(agent.total_steps),
+                "return": round(mean_return, 6),
+                "safe": safe,
+                "check_steps": int(np.sum(res.lengths)),  # env steps the check itself took
+            }
+        )
+        best = sel["best"]
+        if safe and (best is None or mean_return > best["return"]):
+            sel["best"] = {
+                "env_steps": int(agent.total_steps),
+                "return": mean_return,
+                "actor": {k: v.detach().cpu().clone() for k, v in agent.actor.state_dict().items()},
+                "actor_target": {
+                    k: v.detach().cpu().clone() for k, v in agent.actor_target.state_dict().items()
+                },
+            }
+
+    def _select(self) -> dict[str, Any]:
+        """End the training's selection: load the best qualifying policy; the record back."""
+        agent, sel = self.agent, self.selection
+        best = sel["best"]
+        last = sel["checks"][-1]
+        kept = best is not None and best["env_steps"] != last["env_steps"]
+        if kept:
+            agent.actor.load_state_dict(best["actor"])
+            agent.actor_target.load_state_dict(best["actor_target"])
+        self.selection = None
+        return {
+            "checks": sel["checks"],
+            "selected_env_steps": best["env_steps"] if best is not None else last["env_steps"],
+            "selected_return": best["return"] if best is not None else last["return"],
+            "reason": "best safe check" if best is not None else "no check was safe: the last",
+            "replaced_last": kept,
+            "check_steps": sum(c["check_steps"] for c in sel["checks"]),
+        }
+
     # ------------------------------------------------------------------ stepping
     def step(self) -> None:
         """One step of every env (one batched actor call), then the updates that fall due."""
@@ -225,6 +295,16 @@ class Collector:
             desc=f"{agent.algo} {agent.case or ''}".strip(),
         )
         ckpt, every = self.checkpoint_path, self.checkpoint_every
+        check_every = cfg.select_every
+        if check_every and agent.case is None:
+            from cospec.errors import ConfigError
+
+            raise ConfigError(
+                "select_every needs an agent trained on a case (its checks run on the case's "
+                "env); this one trains on a plain env"
+            )
+        if check_every and self.selection is None:
+            self.selection = {"checks": [], "best": None}
         saved_any = False
         t0 = time.perf_counter()
         t_epoch, steps_epoch = t0, 0
@@ -244,6 +324,11 @@ class Collector:
                     bar.set_postfix(
                         ret=row["return"], cost=row["cost"], lam=f"{agent.lam:.3g}", refresh=False
                     )
+                # on the step count itself, so a resumed training checks where an unbroken one does
+                if check_every and (
+                    agent.total_steps // check_every > before // check_every or r == rounds - 1
+                ):
+                    self._check()
                 if ckpt is not None and every and done // every > (done - n) // every:
                     self.save(ckpt)
                     saved_any = True
@@ -259,6 +344,15 @@ class Collector:
         finally:
             bar.close()
             writer.close()
+            if self._check_env is not None:
+                self._check_env.close()
+                self._check_env = None
+        if self.selection is not None and self.selection["checks"]:
+            record = self._select()
+            if self.out_dir is not None:
+                from cospec.fileio import write_json
+
+                write_json(self.out_dir / SELECTION_NAME, record)
         self.store()
         if ckpt is not None:
             self.save(ckpt)
@@ -269,7 +363,13 @@ class Collector:
         """The live episodes and the epoch statistics (plain Python objects)."""
         import copy
 
-        return copy.deepcopy({"episodes": self.episodes, "epoch_stats": self.epoch_stats})
+        return copy.deepcopy(
+            {
+                "episodes": self.episodes,
+                "epoch_stats": self.epoch_stats,
+                "selection": self.selection,
+            }
+        )
 
     def store(self) -> None:
         """Record the collector's state in the agent, where its checkpoints keep it."""

@@ -64,6 +64,10 @@ class TD3Config:
     updates_per_step: float = 1.0  # gradient updates per env step (x update_every per round)
     fused_critics: str = "auto"  # Q1, Q2, Q_c as one batched ensemble: auto (GPU) | on | off
     observe_signals: bool = False  # append the case's signals (e.g. x, y) to the observation
+    select_every: int = 0  # >0: every this many env steps of a training (and at its end) run
+    #   the policy deterministically for select_episodes episodes; the training hands back the
+    #   best of those policies that kept every episode safe under its formula (0: the last one)
+    select_episodes: int = 5  # episodes per check (fixed reset seeds, so checks compare alike)
     extra: dict[str, Any] = field(default_factory=dict)  # free notes kept with the config
 
     def __post_init__(self) -> None:
@@ -75,6 +79,9 @@ class TD3Config:
         from cospec.rl.device import check_device
 
         check_device(self.device)
+        for name in ("select_every", "select_episodes"):
+            if not isinstance(getattr(self, name), int) or isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be an integer, got {getattr(self, name)!r}")
         if not isinstance(self.num_envs, int) or self.num_envs < 1:
             raise ConfigError(f"num_envs must be a positive integer, got {self.num_envs!r}")
         if not self.updates_per_step > 0:
@@ -110,6 +117,7 @@ class TD3Config:
             "steps_per_epoch",
             "total_steps",
             "cost_window",
+            "select_episodes",
         )
         for name in positive:
             if not getattr(self, name) > 0:
@@ -129,6 +137,7 @@ class TD3Config:
             "pid_kp",
             "pid_ki",
             "pid_kd",
+            "select_every",
         )
         for name in nonneg:
             if not getattr(self, name) >= 0:
@@ -282,7 +291,7 @@ def quick_config(case: Any = None) -> TD3Config:
 
 def standard_config(case: Any = None) -> TD3Config:
     """CPU runs of at most about 45 minutes per training on one thread (docs/rl.md: half
-    cheetah learns its task safely at this budget; the circle does not yet)."""
+    cheetah learns its task safely at this budget; the circle does on some seeds)."""
     return _cpu_config(case, 150_000)
 
 

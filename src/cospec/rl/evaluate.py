@@ -74,7 +74,7 @@ def _render_env(agent: Any) -> Any:
     )
 
 
-def _eval_env(agent: Any, render: bool, env: Any) -> tuple[Any, bool]:
+def eval_env(agent: Any, render: bool, env: Any) -> tuple[Any, bool]:
     """The env to evaluate on, and whether this call made it (and so must close it)."""
     if env is not None:
         return env, False
@@ -159,7 +159,7 @@ def evaluate(
     from cospec.traces import TraceSet
 
     fs = _formulas(agent, formulas)
-    env, made = _eval_env(agent, render_every > 0, env)
+    env, made = eval_env(agent, render_every > 0, env)
     try:
         episodes = _run_episodes(agent, env, int(n_episodes), seed, render_every, action_noise)
     finally:
