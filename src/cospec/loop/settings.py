@@ -23,7 +23,7 @@ class LoopSettings:
 
     case: str  # case name (circle, goal, halfcheetah_velocity) or a path to a case YAML file
     preset: str = "quick"  # rl and loop preset: quick (CPU minutes) | standard (CPU budgets
-    # sized to learn each task, <= ~45 min per training; the circle does not yet) | paper (the paper's table)
+    # sized to learn each task, <= ~45 min per training; not the goal yet) | paper (its table)
     seed: int = 0  # seed of initial data, fits, training and rollouts
     labeler: str = "oracle"  # who labels rollouts: oracle | terminal | folder | web
     max_iterations: int = 8  # stop after this many outer iterations even if alpha < delta
