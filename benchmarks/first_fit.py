@@ -15,35 +15,17 @@ peer is the paper's plain first-found argmin (rule "none").
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from cospec.envs import get_case, initial_traces
+from cospec.fileio import write_json
 from cospec.loop.algorithm import FIT_SEED
 from cospec.mining import fit, parameter_error
-from cospec.mining.problem import TIEBREAKS, select, tiebreak_scores
-
-
-def pick(res, rule: str) -> dict[str, float]:
-    """The parameters ``rule`` chooses among the logged evaluations of fit ``res``."""
-    names = list(res.params)
-    X = np.array([[h["params"][p] for p in names] for h in res.history])
-    rates = np.array([h["mcr"] for h in res.history])
-    if rule == "centre":
-        lo = np.array([res.bounds[p][0] for p in names])
-        hi = np.array([res.bounds[p][1] for p in names])
-        c = np.array([res.version_space["centre"][p] for p in names])
-        scores = -np.sqrt((((X - c) / (hi - lo)) ** 2).sum(axis=1))
-    else:
-        margin = np.array([h["margin"] for h in res.history])
-        slack = np.array([np.inf if h["slack"] is None else h["slack"] for h in res.history])
-        scores = tiebreak_scores(rule, margin, slack)
-    return dict(zip(names, X[select(rates, scores)].tolist()))
+from cospec.mining.problem import TIEBREAKS
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -68,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{p} [{res.version_space['lo'][p]:.3f}, {res.version_space['hi'][p]:.3f}]"
                 for p in width), flush=True)  # fmt: skip
             for rule in TIEBREAKS:
-                params = pick(res, rule)
+                params = res.choice(rule)
                 err = parameter_error(None, params, true)["max_abs"]
                 rows.append({"case": name, "seed": seed, "rule": rule, "params": params,
                              "max_error": err, "width": width})  # fmt: skip
@@ -83,11 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         print("  ".join(line))
     print(f"\ntotal {time.perf_counter() - t_all:.0f} s on {os.cpu_count()} cores")
     if args.out:
-        out = Path(args.out)
-        tmp = out.with_name(f".{out.name}.tmp")
-        tmp.write_text(json.dumps(rows, indent=1))
-        os.replace(tmp, out)
-        print(f"wrote {out}")
+        print(f"wrote {write_json(args.out, rows)}")
     return 0
 
 

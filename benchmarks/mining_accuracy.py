@@ -16,7 +16,6 @@ own learned values (its Table "Learned and True STLs"); the ratio is paper error
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from cospec.envs import get_case, oracle_labels
+from cospec.fileio import write_json
 from cospec.mining import fit, parameter_error
 from cospec.mining.objective import mcr_from_robustness, robustness_matrix
 from cospec.traces import TraceSet, load_paper_traces
@@ -57,26 +57,6 @@ def mcr_of(formula, ts: TraceSet, params: dict) -> float:
         return float("nan")
     P = np.array([[params[p] for p in formula.parameters]])
     return float(mcr_from_robustness(robustness_matrix(formula, ts, P)[0], ts.labels))
-
-
-def choices(res) -> dict[str, dict]:
-    """The parameters each tie-break rule picks from the same evaluations of fit ``res``."""
-    history = res.history
-    best = min(h["mcr"] for h in history)
-    tied = [h for h in history if h["mcr"] == best]
-    inf = float("inf")
-    centre, bounds = res.version_space["centre"], res.bounds
-
-    def off_centre(h: dict) -> float:
-        return sum(((v - centre[p]) / (bounds[p][1] - bounds[p][0])) ** 2
-                   for p, v in h["params"].items())  # fmt: skip
-
-    return {
-        "centre": min(tied, key=off_centre)["params"],
-        "margin": max(tied, key=lambda h: h["margin"])["params"],  # max keeps the first
-        "tight": min(tied, key=lambda h: inf if h["slack"] is None else h["slack"])["params"],
-        "none": tied[0]["params"],
-    }
 
 
 def splits(ts: TraceSet, seed: int) -> dict[str, np.ndarray]:
@@ -123,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
                     fit_set, rest = ts.select(mask), ts.select(~mask)
                     res = fit(formula, fit_set, case.bounds, method=method, budget=budget,
                               n_init=n_init, seed=seed, tiebreak="centre")  # fmt: skip
-                    for rule, params in choices(res).items():
+                    for rule, params in ((r, res.choice(r)) for r in RULES):
                         err = error_of(name, params, true)
                         row = {
                             "case": name, "split": split_name, "method": method, "seed": seed,
@@ -174,11 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         print("  ".join(line))
     print(f"\ntotal {time.perf_counter() - t_all:.0f} s on {os.cpu_count()} cores")
     if args.out:
-        out = Path(args.out)
-        tmp = out.with_name(f".{out.name}.tmp")
-        tmp.write_text(json.dumps(rows, indent=1))
-        os.replace(tmp, out)
-        print(f"wrote {out}")
+        print(f"wrote {write_json(args.out, rows)}")
     return 0
 
 

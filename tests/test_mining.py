@@ -461,6 +461,8 @@ def test_centre_tiebreak_sits_in_the_middle_of_each_gap_where_tight_hugs_the_saf
     c = runs["centre"]
     assert c.space.centre["x_neg"] == pytest.approx(c.params["x_neg"])  # the centre itself fits
     assert [h["phase"] for h in c.history].count("version-space-centre") == 1
+    # the choice a rule makes can be read back from the fit's log, as the fit itself made it
+    assert c.choice("centre") == c.params and runs["tight"].choice("tight") == runs["tight"].params
     # the centre is kept with the version space, and read back from an older file without it
     from cospec.mining.version_space import VersionSpace
 

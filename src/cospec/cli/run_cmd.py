@@ -187,16 +187,22 @@ def query_overrides(args: argparse.Namespace) -> dict:
         "fit_tiebreak": args.fit_tiebreak,
     }
     if args.paper_rules:
-        clash = [k for k in ("queries", "stop_rule") if out[k] not in (None, PAPER_RULES[k])]
-        if out["fit_tiebreak"] not in (None, PAPER_RULES["fit_tiebreak"]):
-            clash.append("tiebreak")
+        clash = [
+            opt for k, opt in _PAPER_RULE_OPTIONS.items() if out[k] not in (None, PAPER_RULES[k])
+        ]
         if clash:
-            raise ConfigError(f"--paper-rules contradicts --{clash[0].replace('_', '-')}")
+            raise ConfigError(f"--paper-rules contradicts {clash[0]}")
         out.update(PAPER_RULES)
     return out
 
 
 PAPER_RULES = {"queries": "all", "stop_rule": "paper", "fit_polish": False, "fit_tiebreak": "none"}
+# the paper's rules a run option can contradict, and that option's name
+_PAPER_RULE_OPTIONS = {
+    "queries": "--queries",
+    "stop_rule": "--stop-rule",
+    "fit_tiebreak": "--tiebreak",
+}
 
 
 def _stored(out: Path) -> dict:

@@ -23,7 +23,7 @@ from cospec.mining.objective import (
 )
 from cospec.traces import TraceSet
 
-__all__ = ["Problem", "SearchRun", "select", "tiebreak_scores", "TIEBREAKS"]
+__all__ = ["Problem", "SearchRun", "select", "tiebreak_scores", "centre_scores", "TIEBREAKS"]
 
 TIEBREAKS = ("centre", "margin", "tight", "none")
 
@@ -51,6 +51,13 @@ def tiebreak_scores(tiebreak: str, margin: np.ndarray, slack: np.ndarray) -> np.
     if tiebreak == "none":
         return np.zeros(len(margin))
     raise ValueError(f"tiebreak must be one of {TIEBREAKS}, got {tiebreak!r}")
+
+
+def centre_scores(X: np.ndarray, centre: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The "centre" score of each row of ``X``: minus its distance to ``centre`` in the unit
+    cube of the bounds, so that every parameter counts by its range."""
+    d = (np.atleast_2d(X) - centre) / (hi - lo)
+    return -np.sqrt((d * d).sum(axis=1))
 
 
 def select(rates: np.ndarray, scores: np.ndarray) -> int:
@@ -139,9 +146,7 @@ class Problem:
     @property
     def scores(self) -> np.ndarray:
         if self.tiebreak == "centre" and self.centre is not None:
-            # minus the distance in the unit cube, so every parameter counts by its range
-            d = (self.X - self.centre) / (self.hi - self.lo)
-            return -np.sqrt((d * d).sum(axis=1))
+            return centre_scores(self.X, self.centre, self.lo, self.hi)
         return tiebreak_scores(self.tiebreak, self.margins, self.slacks)
 
     def n_evaluations(self) -> int:

@@ -49,6 +49,28 @@ class FitResult:
 
         return VersionSpace.from_dict(self.version_space)
 
+    def choice(self, tiebreak: str) -> dict[str, float]:
+        """The parameters ``tiebreak`` would have chosen among this fit's logged evaluations
+        (the same selection as the fit's own; "centre" needs the version space)."""
+        from cospec.mining.problem import TIEBREAKS, centre_scores, select, tiebreak_scores
+
+        if tiebreak not in TIEBREAKS:
+            raise ValueError(f"tiebreak must be one of {TIEBREAKS}, got {tiebreak!r}")
+        names = list(self.params)
+        X = np.array([[h["params"][p] for p in names] for h in self.history])
+        rates = np.array([h["mcr"] for h in self.history])
+        if tiebreak == "centre":
+            if self.version_space is None:
+                raise ValueError('tiebreak "centre" needs the fit\'s version space')
+            lo, hi = (np.array([self.bounds[p][j] for p in names]) for j in (0, 1))
+            c = np.array([self.version_space["centre"][p] for p in names])
+            scores = centre_scores(X, c, lo, hi)
+        else:
+            margin = np.array([h["margin"] for h in self.history])
+            slack = np.array([np.inf if h["slack"] is None else h["slack"] for h in self.history])
+            scores = tiebreak_scores(tiebreak, margin, slack)
+        return dict(zip(names, X[select(rates, scores)].tolist()))
+
     @property
     def width(self) -> dict[str, float] | None:
         """Width of the version space per parameter (None if it was not sampled)."""
