@@ -234,3 +234,25 @@ def test_query_selection_loop_resumes_and_stops_on_the_label_budget(tmp_path):
     assert {"vs_max_width", "width_u_max", "n_queries", "labels_this_iteration"} <= set(header)
     assert (out / "report" / "version_space_width.png").stat().st_size > 0
     assert "Version space" in (out / "report" / "tables.md").read_text()
+
+
+def test_baselines_side_by_side_in_ray_train_the_agents_one_after_the_other_would(tmp_path):
+    """Two Ray workers give bit for bit the agents of training the baselines in turn."""
+    import torch
+
+    from cospec.loop.algorithm import Run
+
+    agents = {}
+    for workers in (1, 2):
+        logs: list[str] = []
+        r = Run(tiny_settings(), tmp_path / f"w{workers}", progress=False, log=logs.append)
+        r.prepare(resume=False)
+        agents[workers] = r.baselines(600, workers=workers)
+        assert any("side by side" in m for m in logs) == (workers == 2)
+    assert set(agents[2]) == {"unconstrained", "true_stl"}
+    for kind, one in agents[1].items():
+        two = agents[2][kind]
+        assert one.total_steps == two.total_steps == 600
+        for name, sd in one.state_dict()["nets"].items():
+            for k, t in sd.items():
+                assert torch.equal(t, two.state_dict()["nets"][name][k]), f"{kind} {name}.{k}"

@@ -589,6 +589,30 @@ def test_selection_hands_back_the_best_safe_check_and_resumes_exactly(tmp_path, 
     _assert_same_agent(whole, resumed)
 
 
+def test_a_warm_started_training_checks_the_policy_it_began_from(tmp_path):
+    import json
+
+    from cospec.rl.collector import SELECT_SEED_BASE
+
+    cfg = tiny(select_every=200, select_episodes=1)
+    agent = train("circle", CIRCLE_WIDE, 200, cfg, seed=5, progress=False, out_dir=tmp_path / "a")
+    first = json.loads((tmp_path / "a" / "selection.json").read_text())
+    assert not any(c.get("warm_start") for c in first["checks"])  # a fresh start has none
+    began = float(agent.evaluate(1, seed=SELECT_SEED_BASE + agent.seed).returns[0])
+    train("circle", CIRCLE_WIDE, 400, agent=agent, progress=False, out_dir=tmp_path / "b")
+    rec = json.loads((tmp_path / "b" / "selection.json").read_text())
+    assert [(c["env_steps"], c.get("warm_start", False)) for c in rec["checks"]] == [
+        (200, True),
+        (400, False),
+        (600, False),
+    ]
+    assert rec["checks"][0]["return"] == pytest.approx(began, abs=1e-6)  # the policy it began from
+    best = max(rec["checks"], key=lambda c: c["return"])
+    assert rec["selected_env_steps"] == best["env_steps"]
+    again = float(agent.evaluate(1, seed=SELECT_SEED_BASE + agent.seed).returns[0])
+    assert again == pytest.approx(best["return"], abs=1e-6)  # handed back: the best, maybe the first
+
+
 def test_selection_keeps_the_last_policy_when_no_check_is_safe_and_needs_a_case(tmp_path):
     import json
 

@@ -95,7 +95,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                    help="continue the run in DIR from its last completed step")  # fmt: skip
     add_run_options(p)
+    add_baseline_workers_option(p)
     p.set_defaults(func=run_command)
+
+
+def add_baseline_workers_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--baseline-workers", type=int, default=None, metavar="N",
+                   help="train the two baselines side by side in N Ray processes (default: 2 "
+                   "where the machine has 2 cores or more, else 1)")  # fmt: skip
+
+
+def baseline_workers(args: argparse.Namespace) -> int:
+    """The --baseline-workers asked for, or the machine's default (2 from two cores on)."""
+    import os
+
+    n = getattr(args, "baseline_workers", None)
+    if n is None:
+        return 2 if (os.cpu_count() or 1) >= 2 else 1
+    if n < 1:
+        raise ConfigError(f"--baseline-workers must be a positive integer, got {n}")
+    return n
 
 
 # run options that are LoopSettings fields of the same name (settings_for treats None as unset)
@@ -147,6 +166,7 @@ def run_command(args: argparse.Namespace) -> int:
     from cospec.envs import get_case
     from cospec.loop import LoopSettings, run
 
+    workers = baseline_workers(args)
     if args.resume is not None:
         out = args.resume
         settings = LoopSettings.from_dict(_stored(out))
@@ -155,7 +175,8 @@ def run_command(args: argparse.Namespace) -> int:
         if args.device:
             settings.rl_overrides["device"] = args.device  # and the machine it runs on
         labeler = build_labeler(args, settings)
-        summary = run(settings, out, resume=True, labeler=labeler, progress=not args.quiet)
+        summary = run(settings, out, resume=True, labeler=labeler, progress=not args.quiet,
+                      baseline_workers=workers)  # fmt: skip
     else:
         if not args.case:
             raise ConfigError(
@@ -169,7 +190,8 @@ def run_command(args: argparse.Namespace) -> int:
             / f"{case.name}-{args.preset}-s{args.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
         )
         labeler = build_labeler(args, settings)
-        summary = run(settings, out, labeler=labeler, progress=not args.quiet)
+        summary = run(settings, out, labeler=labeler, progress=not args.quiet,
+                      baseline_workers=workers)  # fmt: skip
     print_result(summary, Path(out))
     return 0
 

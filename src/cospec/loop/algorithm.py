@@ -451,8 +451,11 @@ class Run:
 
     # ------------------------------------------------------------------ after the loop
 
-    def baselines(self, budget: int) -> dict[str, Any]:
-        """Baseline 1 (TD3, no cost) and 2 (TD3Lag, true formula) with ``budget`` steps each."""
+    def baselines(self, budget: int, workers: int = 1) -> dict[str, Any]:
+        """Baseline 1 (TD3, no cost) and 2 (TD3Lag, true formula) with ``budget`` steps each.
+
+        ``workers`` > 1 trains the unfinished ones side by side as Ray tasks (each its own
+        process, with the same seeds, so the agents are those one after the other would give)."""
         out: dict[str, Any] = {}
         if not self.settings.baselines:
             return out
@@ -461,10 +464,58 @@ class Run:
             kinds.append(("true_stl", self.true_formula))
         else:
             self.log("baseline 2 skipped: the case has no true formula")
+        todo = [kind for kind, _ in kinds if not (self.rd.baseline(kind) / "agent.pt").exists()]
+        if workers > 1 and len(todo) > 1:
+            self._train_baselines_side_by_side(todo, budget, workers)
         for kind, formula in kinds:
             self.log(f"baseline {kind}: {budget:,} env steps, seed {self.settings.seed}")
             out[kind] = self.train_agent(self.rd.baseline(kind), formula, budget, None)
         return out
+
+    def _train_baselines_side_by_side(self, kinds: list[str], budget: int, workers: int) -> None:
+        """Train the baselines ``kinds`` as Ray tasks, at most ``workers`` at once; each leaves
+        its agent.pt (and, while it trains, its checkpoints) where train_agent looks for them."""
+        import ray
+
+        from cospec.raycluster import connect
+
+        threads = self.rl_config.threads
+        started = connect(None, num_cpus=min(workers, len(kinds)) * threads)
+        self.log(
+            f"baselines {', '.join(kinds)}: {budget:,} env steps each, side by side "
+            f"({len(kinds)} Ray tasks of {threads} thread(s))"
+        )
+        try:
+            task = ray.remote(num_cpus=threads, max_retries=0)(train_baseline)
+            settings = self.settings.to_dict()
+            refs = {task.remote(settings, str(self.rd.root), kind, budget): kind for kind in kinds}
+            self._wait_for_baselines(ray, refs, budget)
+        finally:
+            if started:
+                ray.shutdown()
+
+    def _wait_for_baselines(self, ray, refs: dict[Any, str], budget: int) -> None:
+        """Wait for the tasks, with a progress bar read from their metrics.csv files."""
+        from tqdm.auto import tqdm
+
+        from cospec.rl.metrics import last_env_steps
+
+        pending = list(refs)
+        dirs = [self.rd.baseline(kind) / "train" for kind in refs.values()]
+        bar = tqdm(total=budget * len(refs), disable=not self.progress, unit="step",
+                   dynamic_ncols=True, desc="baselines")  # fmt: skip
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1, timeout=5.0)
+                for ref in done:
+                    try:
+                        ray.get(ref)
+                    except ray.exceptions.RayTaskError as exc:
+                        raise exc.as_instanceof_cause() from None
+                    self.log(f"baseline {refs[ref]}: trained")
+                bar.update(sum(min(last_env_steps(d), budget) for d in dirs) - bar.n)
+        finally:
+            bar.close()
 
     def final_evaluation(self, method: str, agent, learned) -> dict[str, Any]:
         """Rollouts of a final policy: return, cost under the true formula, safe fraction."""
@@ -544,8 +595,12 @@ def run(
     labeler: Any = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    baseline_workers: int = 1,
 ) -> dict[str, Any]:
-    """Run (or resume) Algorithm 1 and its baselines in ``out_dir``; returns the summary."""
+    """Run (or resume) Algorithm 1 and its baselines in ``out_dir``; returns the summary.
+
+    ``baseline_workers`` > 1: the two baselines train side by side as Ray tasks (the same
+    agents as one after the other; a machine setting, not part of the run's settings)."""
     rd = RunDir(out_dir)
     if resume:
         if not rd.settings.exists():
@@ -563,13 +618,13 @@ def run(
     if hasattr(r.labeler, "start"):  # a web page: say where it is before the first training
         r.labeler.start(rd.root)
     try:
-        return _run(r, settings, rd, log)
+        return _run(r, settings, rd, log, baseline_workers)
     finally:
         if hasattr(r.labeler, "close"):
             r.labeler.close()
 
 
-def _run(r: Run, settings: LoopSettings, rd: RunDir, log) -> dict[str, Any]:
+def _run(r: Run, settings: LoopSettings, rd: RunDir, log, baseline_workers: int) -> dict[str, Any]:
     from cospec.loop.summary import build_summary
 
     records, dataset = r.iterate()
@@ -590,7 +645,7 @@ def _run(r: Run, settings: LoopSettings, rd: RunDir, log) -> dict[str, Any]:
     ours = Agent.load(rd.iteration(k) / "agent.pt", device=r.rl_config.device)
     evals = {"ours": r.final_evaluation("ours", ours, learned)}
     budget = settings.baseline_steps or int(ours.total_steps)
-    for kind, agent in r.baselines(budget).items():
+    for kind, agent in r.baselines(budget, workers=baseline_workers).items():
         evals[f"baseline_{kind}"] = r.final_evaluation(f"baseline_{kind}", agent, learned)
     mcr = r.held_out_mcr(learned)
     summary = build_summary(r, records, evals, mcr, (code, reason), dataset, final_fit)
@@ -602,3 +657,10 @@ def _run(r: Run, settings: LoopSettings, rd: RunDir, log) -> dict[str, Any]:
     except Exception as exc:  # the results are saved; a figure failing must not lose them
         log(f"warning: the report could not be written: {exc}")
     return summary
+
+
+def train_baseline(settings: dict[str, Any], root: str, kind: str, budget: int) -> str:
+    """Train (or finish) one baseline of the run in ``root``: the body of a Ray task."""
+    r = Run(LoopSettings.from_dict(settings), root, progress=False, log=lambda message: None)
+    r.train_agent(r.rd.baseline(kind), r.true_formula if kind == "true_stl" else None, budget, None)
+    return kind

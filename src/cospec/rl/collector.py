@@ -12,12 +12,15 @@ With ``num_envs`` N > 1 the envs step together: one batched actor call per step,
 steps in turn and adds its transition, so an env's episode sits in the buffer with stride N.
 
 With ``select_every`` > 0 the collector checks the policy every that many env steps of a
-training and at its end: ``select_episodes`` deterministic episodes on a separate env, always
-from the same reset seeds. A policy qualifies when none of those episodes breaks the agent's
+training and at its end, and at its start when the training continues a trained policy (a warm
+start): ``select_episodes`` deterministic episodes on a separate env, always from the same reset
+seeds. A policy qualifies when none of those episodes breaks the agent's
 formula (its plain indicator, the paper's cost); the training hands back the qualifying policy
 with the highest mean return, or the last one when none qualified. TD3-Lagrangian's policy swings
 with its multiplier (a circle point that circles one epoch stands still the next), and this keeps
-the swing's low point from being what a training returns. The checks so far and the best
+the swing's low point from being what a training returns; the check at a warm start keeps a
+loop's later training from handing back a worse policy than the one it began with, when that one
+is still safe under the new formula. The checks so far and the best
 policy's weights live in the collector's state, so a resumed training selects as an unbroken one.
 """
 
@@ -176,8 +179,10 @@ class Collector:
         return row
 
     # ------------------------------------------------------------------ policy selection
-    def _check(self) -> None:
-        """Run the policy on the check episodes; keep its weights if it is the best so far."""
+    def _check(self, warm_start: bool = False) -> None:
+        """Run the policy on the check episodes; keep its weights if it is the best so far.
+
+        ``warm_start``: the check of the policy a training began from (marked in its record)."""
         from cospec.rl.evaluate import evaluate
 
         agent = self.agent
@@ -197,6 +202,7 @@ class Collector:
                 "return": round(mean_return, 6),
                 "safe": safe,
                 "check_steps": int(np.sum(res.lengths)),  # env steps the check itself took
+                **({"warm_start": True} if warm_start else {}),
             }
         )
         best = sel["best"]
@@ -303,13 +309,17 @@ class Collector:
                 "select_every needs an agent trained on a case (its checks run on the case's "
                 "env); this one trains on a plain env"
             )
+        start_check = False
         if check_every and self.selection is None:
             self.selection = {"checks": [], "best": None}
+            start_check = agent.total_steps > 0  # a warm start: the policy it began from competes
         saved_any = False
         t0 = time.perf_counter()
         t_epoch, steps_epoch = t0, 0
         done = 0
         try:
+            if start_check:
+                self._check(warm_start=True)
             for r in range(rounds):
                 before = agent.total_steps
                 self.step()

@@ -9,7 +9,6 @@ raised by the run itself (a bad setting, a diverged training) is not retried.
 from __future__ import annotations
 
 import fcntl
-import os
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -17,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from cospec.errors import ConfigError, CospecError
+from cospec.raycluster import connect
 from cospec.sweep.layout import SweepDir
 from cospec.sweep.plan import PlannedRun
 from cospec.sweep.progress import LiveTable, run_row
@@ -33,28 +33,6 @@ class SweepResult:
     finished: dict[str, dict[str, Any]] = field(default_factory=dict)  # name -> summary
     skipped: list[str] = field(default_factory=list)  # finished before this call
     failed: dict[str, str] = field(default_factory=dict)  # name -> error
-
-
-def connect(address: str | None, num_cpus: int | None = None) -> bool:
-    """Join the Ray cluster at ``address`` ("auto": the one started on this machine with
-    ``ray start``), or start a local one with ``num_cpus`` (default: this machine's cores).
-    Returns False when Ray was already initialised by the caller (then it is used as it is)."""
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    import ray
-
-    common = {"include_dashboard": False, "log_to_driver": False, "logging_level": "warning"}
-    if ray.is_initialized():
-        return False
-    if address:
-        if num_cpus is not None:
-            raise ConfigError("--num-cpus sizes a local Ray; with --address the cluster is sized")
-        try:
-            ray.init(address=address, **common)
-        except ConnectionError as exc:
-            raise ConfigError(f"--address {address}: no Ray cluster there ({exc})") from None
-    else:
-        ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, **common)
-    return True
 
 
 def _largest_node(ray) -> dict[str, float]:
