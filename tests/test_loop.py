@@ -205,6 +205,7 @@ def test_query_selection_loop_resumes_and_stops_on_the_label_budget(tmp_path):
     noise = [p["action_noise"] for p in pool.provenance]
     assert len(pool) == 6 and noise == [0.0] * 3 + [0.5] * 3
     assert not np.allclose(pool.traces[0], pool.traces[3])  # the noise moves the cheetah
+    assert json.loads((it1 / "rollouts_eval.json").read_text())["pool"][1]["noise_hold"] == 25
     asked = TraceSet.load(it1 / "labelled.npz")
     chosen = json.loads((it1 / "queries.json").read_text())
     assert [p["query"] for p in asked.provenance] == ["alpha"] * 2 + ["disagreement"] * 2

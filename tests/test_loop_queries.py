@@ -103,3 +103,7 @@ def test_query_settings_errors_name_the_field():
     assert LoopSettings(case="circle").fit_tiebreak == "centre"
     with pytest.raises(ConfigError, match="fit_tiebreak must be one of centre"):
         LoopSettings(**base, fit_tiebreak="middle")
+    # the pool's noise is held for 25 steps; settings from before resume with a draw every step
+    assert LoopSettings(case="circle").pool_noise_hold == 25 and old.pool_noise_hold == 1
+    with pytest.raises(ConfigError, match="pool_noise_hold must be a positive integer"):
+        LoopSettings(**base, pool_noise_hold=0)

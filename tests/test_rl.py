@@ -628,3 +628,16 @@ def test_selection_keeps_the_last_policy_when_no_check_is_safe_and_needs_a_case(
               tiny(select_every=50), progress=False)  # fmt: skip
     with pytest.raises(ConfigError, match="select_episodes"):
         tiny(select_episodes=0)
+
+
+def test_held_action_noise_strays_from_independent_noise_and_is_checked():
+    agent = train("circle", CIRCLE_WIDE, 50, tiny(), seed=2, progress=False)
+    plain = agent.evaluate(1, seed=11, action_noise=0.3)
+    one = agent.evaluate(1, seed=11, action_noise=0.3, noise_hold=1)
+    held = agent.evaluate(1, seed=11, action_noise=0.3, noise_hold=25)
+    np.testing.assert_array_equal(plain.traces.traces, one.traces.traces)  # 1: as before
+    assert not np.array_equal(plain.traces.traces, held.traces.traces)
+    assert held.traces.provenance[0]["noise_hold"] == 25
+    assert "noise_hold" not in plain.traces.provenance[0]
+    with pytest.raises(ConfigError, match="noise_hold"):
+        agent.evaluate(1, action_noise=0.3, noise_hold=0)

@@ -208,6 +208,7 @@ class Run:
                 seed=s.seed * ROLLOUT_SEED + 1_000 * k + POOL_SEED * part,
                 render_every=s.animate_every,
                 action_noise=noise,
+                noise_hold=s.pool_noise_hold,
             )
             parts.append(res)
             frames += list(res.frames or [])
@@ -226,7 +227,10 @@ class Run:
             "env_costs": res.env_costs.tolist(),
             "seeds": list(res.seeds),
             **{f"mean_{key}": value for key, value in res.summary().items()},
-            "pool": [{"action_noise": nz, "episodes": n} for nz, n in plan],
+            "pool": [
+                {"action_noise": nz, "episodes": n, "noise_hold": s.pool_noise_hold if nz else 1}
+                for nz, n in plan
+            ],
             "rollout_env_steps": int(sum(int(r.lengths.sum()) for r in parts)),
         }
         traces.save(path)

@@ -55,6 +55,8 @@ class LoopSettings:
     pool_factor: int = 3  # disagreement: candidate pool = pool_factor * rollouts
     pool_noise: list[float] = field(default_factory=lambda: [0.1, 0.3, 0.6])  # action-noise
     # levels of the pool's boundary-seeking rollouts (fraction of half the action range)
+    pool_noise_hold: int = 25  # disagreement: env steps each noise draw of the pool is held
+    # (1: a new draw every step); held pushes stray further from the policy's path (docs/run-directory.md)
     stop_rule: str = "spec"  # spec: alpha >= delta and version space narrow, or label budget
     # spent | paper: alpha >= delta
     stop_width: float = 0.03  # spec: the version space's width in every parameter at most this
@@ -73,7 +75,8 @@ class LoopSettings:
         if self.preset not in PRESETS:
             raise ConfigError(f"preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         for name in ("max_iterations", "first_steps", "rollouts", "fit_budget", "fit_n_init",
-                     "eval_episodes", "n_queries", "alpha_sample", "pool_factor"):  # fmt: skip
+                     "eval_episodes", "n_queries", "alpha_sample", "pool_factor",
+                     "pool_noise_hold"):  # fmt: skip
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
@@ -160,8 +163,8 @@ class LoopSettings:
     def from_dict(cls, data: dict[str, Any]) -> LoopSettings:
         """Settings from a dict; one written before query selection existed keeps the paper's
         rules (label all rollouts, stop on alpha, no polish), one written before the fit's
-        tie-break was a setting keeps the rule it ran with ("tight"), so a run resumes as it
-        began."""
+        tie-break was a setting keeps the rule it ran with ("tight"), one written before the
+        pool's noise was held keeps independent draws, so a run resumes as it began."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -170,6 +173,8 @@ class LoopSettings:
             data = {"queries": "all", "stop_rule": "paper", "fit_polish": False, **data}
         if "fit_tiebreak" not in data:
             data = {"fit_tiebreak": "tight", **data}
+        if "pool_noise_hold" not in data:
+            data = {"pool_noise_hold": 1, **data}
         return cls(**data)
 
 

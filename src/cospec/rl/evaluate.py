@@ -90,7 +90,13 @@ def eval_env(agent: Any, render: bool, env: Any) -> tuple[Any, bool]:
 
 
 def _run_episodes(
-    agent: Any, env: Any, n_episodes: int, seed: int | None, render_every: int, action_noise: float
+    agent: Any,
+    env: Any,
+    n_episodes: int,
+    seed: int | None,
+    render_every: int,
+    action_noise: float,
+    noise_hold: int = 1,
 ):
     """Signals, returns, lengths, env costs, frames and seeds of ``n_episodes`` episodes."""
     base = EVAL_SEED_BASE + agent.total_steps if seed is None else int(seed)
@@ -110,7 +116,8 @@ def _run_episodes(
         while not done:
             action = agent.act(obs)
             if noise_rng is not None:
-                jitter = noise_rng.normal(0.0, action_noise, size=np.shape(action))
+                if t % noise_hold == 0:  # a new draw every noise_hold steps, held in between
+                    jitter = noise_rng.normal(0.0, action_noise, size=np.shape(action))
                 action = np.clip(action + jitter * span / 2.0, low, high).astype(np.float32)
             obs, reward, terminated, truncated, info = env.step(action)
             t += 1
@@ -138,6 +145,7 @@ def evaluate(
     render_every: int = 0,
     env: Any = None,
     action_noise: float = 0.0,
+    noise_hold: int = 1,
 ) -> EvalResult:
     """Run `n_episodes` episodes of the agent's policy (deterministic unless `action_noise`).
 
@@ -148,7 +156,9 @@ def evaluate(
     `action_noise` > 0 adds Gaussian noise of that standard deviation (as a fraction of half
     the action range) to every action, clipped to the range, from a generator seeded by the
     episode seed (the agent's own training generator is not touched): rollouts that wander off
-    the policy's path, towards the edges of what it keeps safe.
+    the policy's path, towards the edges of what it keeps safe. ``noise_hold`` > 1 keeps each
+    draw for that many steps (piecewise-constant noise): a push in one direction that lasts, so
+    the rollout strays further from the policy's path than independent draws of the same size.
     """
     if not isinstance(n_episodes, (int, np.integer)) or n_episodes <= 0:
         raise ConfigError(f"n_episodes must be a positive integer, got {n_episodes!r}")
@@ -156,12 +166,16 @@ def evaluate(
         raise ConfigError(f"render_every must be >= 0, got {render_every}")
     if not (np.isfinite(action_noise) and action_noise >= 0):
         raise ConfigError(f"action_noise must be a finite number >= 0, got {action_noise!r}")
+    if not isinstance(noise_hold, (int, np.integer)) or noise_hold < 1:
+        raise ConfigError(f"noise_hold must be a positive integer, got {noise_hold!r}")
     from cospec.traces import TraceSet
 
     fs = _formulas(agent, formulas)
     env, made = eval_env(agent, render_every > 0, env)
     try:
-        episodes = _run_episodes(agent, env, int(n_episodes), seed, render_every, action_noise)
+        episodes = _run_episodes(
+            agent, env, int(n_episodes), seed, render_every, action_noise, int(noise_hold)
+        )
     finally:
         if made:
             env.close()
@@ -186,6 +200,7 @@ def evaluate(
             "agent_steps": agent.total_steps,
             "formula": None if agent.formula is None else str(agent.formula),
             "action_noise": float(action_noise),
+            **({"noise_hold": int(noise_hold)} if action_noise > 0 and noise_hold > 1 else {}),
         }
         for s in seeds
     ]
