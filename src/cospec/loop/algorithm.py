@@ -472,7 +472,8 @@ class Run:
         if workers > 1 and len(todo) > 1:
             self._train_baselines_side_by_side(todo, budget, workers)
         for kind, formula in kinds:
-            self.log(f"baseline {kind}: {budget:,} env steps, seed {self.settings.seed}")
+            if not (self.rd.baseline(kind) / "agent.pt").exists():  # else trained already
+                self.log(f"baseline {kind}: {budget:,} env steps, seed {self.settings.seed}")
             out[kind] = self.train_agent(self.rd.baseline(kind), formula, budget, None)
         return out
 
@@ -492,7 +493,10 @@ class Run:
         try:
             task = ray.remote(num_cpus=threads, max_retries=0)(train_baseline)
             settings = self.settings.to_dict()
-            refs = {task.remote(settings, str(self.rd.root), kind, budget): kind for kind in kinds}
+            if Path(settings["case"]).is_file():  # a YAML case: the workers may start elsewhere
+                settings["case"] = str(Path(settings["case"]).resolve())
+            root = str(self.rd.root.resolve())
+            refs = {task.remote(settings, root, kind, budget): kind for kind in kinds}
             self._wait_for_baselines(ray, refs, budget)
         finally:
             if started:
