@@ -610,7 +610,9 @@ def test_a_warm_started_training_checks_the_policy_it_began_from(tmp_path):
     best = max(rec["checks"], key=lambda c: c["return"])
     assert rec["selected_env_steps"] == best["env_steps"]
     again = float(agent.evaluate(1, seed=SELECT_SEED_BASE + agent.seed).returns[0])
-    assert again == pytest.approx(best["return"], abs=1e-6)  # handed back: the best, maybe the first
+    assert again == pytest.approx(
+        best["return"], abs=1e-6
+    )  # handed back: the best, maybe the first
 
 
 def test_selection_keeps_the_last_policy_when_no_check_is_safe_and_needs_a_case(tmp_path):
