@@ -56,7 +56,7 @@ class LoopSettings:
     pool_noise: list[float] = field(default_factory=lambda: [0.1, 0.3, 0.6])  # action-noise
     # levels of the pool's boundary-seeking rollouts (fraction of half the action range)
     pool_noise_hold: int = 25  # disagreement: env steps each noise draw of the pool is held
-    # (1: a new draw every step); held pushes stray further from the policy's path (docs/run-directory.md)
+    # (1: a new draw every step): held pushes stray further (docs/run-directory.md)
     stop_rule: str = "spec"  # spec: alpha >= delta and version space narrow, or label budget
     # spent | paper: alpha >= delta
     stop_width: float = 0.03  # spec: the version space's width in every parameter at most this

@@ -14,14 +14,14 @@ steps in turn and adds its transition, so an env's episode sits in the buffer wi
 With ``select_every`` > 0 the collector checks the policy every that many env steps of a
 training and at its end, and at its start when the training continues a trained policy (a warm
 start): ``select_episodes`` deterministic episodes on a separate env, always from the same reset
-seeds. A policy qualifies when none of those episodes breaks the agent's
-formula (its plain indicator, the paper's cost); the training hands back the qualifying policy
-with the highest mean return, or the last one when none qualified. TD3-Lagrangian's policy swings
-with its multiplier (a circle point that circles one epoch stands still the next), and this keeps
-the swing's low point from being what a training returns; the check at a warm start keeps a
-loop's later training from handing back a worse policy than the one it began with, when that one
-is still safe under the new formula. The checks so far and the best
-policy's weights live in the collector's state, so a resumed training selects as an unbroken one.
+seeds. A policy qualifies when none of those episodes breaks the agent's formula (its plain
+indicator, the paper's cost); the training hands back the qualifying policy with the highest
+mean return, or the last one when none qualified. TD3-Lagrangian's policy swings with its
+multiplier (a circle point that circles one epoch stands still the next), and this keeps the
+swing's low point from being what a training returns; the check at a warm start keeps a loop's
+later training from handing back a worse policy than the one it began with, when that one is
+still safe under the new formula. The checks so far and the best policy's weights live in the
+collector's state, so a resumed training selects as an unbroken one.
 """
 
 from __future__ import annotations
