@@ -104,6 +104,19 @@ def test_the_spec_rule_stops_when_no_rollout_of_a_safe_policy_splits_the_version
         tiny_settings(settle_patience=-1)
 
 
+def test_the_spec_rule_trains_once_more_when_the_final_fit_moved_from_the_policys(tmp_path):
+    from types import SimpleNamespace
+
+    from cospec.loop.algorithm import Run
+
+    loop = Run(tiny_settings(delta=0.9, max_iterations=9), tmp_path / "run", log=lambda m: None)
+    fit = SimpleNamespace(version_space={"max_width": 0.01}, params={"u_max": 3.216})
+    rec = {"iteration": 1, "alpha": 1.0, "params": {"u_max": 3.087}}
+    assert loop.stop_reason([rec], None, fit) is None  # trained under 3.087: once more
+    assert loop.stop_reason([{**rec, "params": {"u_max": 3.2}}], None, fit)[0] == "alpha_and_width"
+    assert loop.stop_reason([{**rec, "alpha": 0.5, "params": {"u_max": 3.2}}], None, fit) is None
+
+
 @pytest.mark.slow
 def test_two_iterations_interrupted_then_resumed(tmp_path):
     """The paper's loop (every rollout labelled, stop on alpha), interrupted and resumed."""

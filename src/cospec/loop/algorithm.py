@@ -310,7 +310,8 @@ class Run:
 
         Without ``fit``: the checks that need no new fit (max_iterations, label budget, the
         paper's alpha rule). With ``fit`` (the fit on every label so far): the specification
-        rule's alpha and width test.
+        rule's alpha and width test, which also asks that the last iteration trained under a fit
+        within ``stop_width`` of this one (the policy handed back must be the learned formula's).
         """
         s = self.settings
         n = len(records)
@@ -347,6 +348,13 @@ class Run:
             return None
         width = fit.version_space["max_width"] if fit.version_space else float("inf")
         if s.stop_rule == "spec" and n and alpha >= s.delta and width <= s.stop_width:
+            # the policy handed back trained under the last iteration's fit: when the fit on
+            # every label has moved further than the tolerance, train once more under it
+            trained = records[-1].get("params") or {}
+            moved = max((abs(fit.params[p] - v) for p, v in trained.items() if p in fit.params),
+                        default=0.0)  # fmt: skip
+            if moved > s.stop_width:
+                return None
             return "alpha_and_width", (
                 f"converged: alpha {alpha:.2f} >= delta {s.delta:.2f} and the version space is "
                 f"{width:.4f} <= {s.stop_width:.4f} wide after {n} iteration(s)"
