@@ -109,7 +109,7 @@ def baseline_workers(args: argparse.Namespace) -> int:
     """The --baseline-workers asked for, or the machine's default (2 from two cores on)."""
     import os
 
-    n = getattr(args, "baseline_workers", None)
+    n = args.baseline_workers
     if n is None:
         return 2 if (os.cpu_count() or 1) >= 2 else 1
     if n < 1:

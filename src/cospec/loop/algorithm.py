@@ -479,8 +479,9 @@ class Run:
         todo = [kind for kind, _ in kinds if not (self.rd.baseline(kind) / "agent.pt").exists()]
         if workers > 1 and len(todo) > 1:
             self._train_baselines_side_by_side(todo, budget, workers)
+            todo = []  # trained: train_agent below only loads them
         for kind, formula in kinds:
-            if not (self.rd.baseline(kind) / "agent.pt").exists():  # else trained already
+            if kind in todo:
                 self.log(f"baseline {kind}: {budget:,} env steps, seed {self.settings.seed}")
             out[kind] = self.train_agent(self.rd.baseline(kind), formula, budget, None)
         return out

@@ -96,7 +96,7 @@ def _run_episodes(
     seed: int | None,
     render_every: int,
     action_noise: float,
-    noise_hold: int = 1,
+    noise_hold: int,
 ):
     """Signals, returns, lengths, env costs, frames and seeds of ``n_episodes`` episodes."""
     base = EVAL_SEED_BASE + agent.total_steps if seed is None else int(seed)

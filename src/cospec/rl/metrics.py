@@ -78,12 +78,9 @@ class MetricsWriter:
 
 def last_env_steps(out_dir: str | Path) -> int:
     """The env steps of the last epoch row in out_dir/metrics.csv (0 when there is none yet)."""
-    path = Path(out_dir) / "metrics.csv"
     try:
-        lines = path.read_text().strip().splitlines()
+        with open(Path(out_dir) / "metrics.csv", newline="") as fh:
+            rows = list(csv.DictReader(fh))
     except FileNotFoundError:
         return 0
-    if len(lines) < 2:
-        return 0
-    row = next(csv.DictReader(io.StringIO(lines[0] + "\n" + lines[-1])))
-    return int(float(row.get("env_steps") or 0))
+    return int(float(rows[-1]["env_steps"] or 0)) if rows else 0
