@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cospec.stl import parse, robustness
-from cospec.stl.fast import DISTANCE_MIN_STEPS
+from cospec.stl.fast import DISTANCE_MIN_STEPS, DISTANCE_MIN_VECTORS
 from cospec.stl.semantics import Context, evaluate, full_time
 
 SIGNALS = ["x", "y"]
@@ -233,3 +233,93 @@ def test_distance_brackets_with_large_offsets_and_other_children():
         P[:, f.parameters.index("lo")] = offset - 3
         X = offset + np.cumsum(rng.normal(scale=0.02, size=(25, 200, 2)), axis=1)
         np.testing.assert_array_equal(robustness(f, X, params=P), _definition(f, X, P))
+
+
+def _one_radius(rng, k):
+    """Hazards of one radius, each spelled its own way but all under sqrt (or none)."""
+    r = f"{rng.uniform(0.1, 0.6):.3f}"
+    if rng.random() < 0.5:
+        forms = [_distance(rng, i) for i in range(k)]
+        forms = [f if f.startswith("sqrt") else f"sqrt({f})" for f in forms]
+    else:
+        forms = [f"((x - cx{i})**2 + pow(cy{i} - y, 2))" for i in range(k)]
+    return "G(not(" + " or ".join(f"({d} < {r})" for d in forms) + "))"
+
+
+def test_hazards_of_one_radius_are_one_search_and_equal_the_definition():
+    """The goal template's shape (every hazard the same formula of its distance) takes the
+    search over all hazards at once; bit for bit the definition, with near-ties, hazards in
+    one place, stationary traces, NaN padding and far from the origin."""
+    from cospec.envs.cases import goal_template
+    from cospec.stl import fast
+
+    goal = parse(goal_template(), SIGNALS)
+    assert fast._distance_children(goal.tree.arg.arg.args, "max")[2]
+    mixed = parse(
+        "G(not((sqrt((x - a)**2 + (y - b)**2) < 0.3) or (sqrt((x - c)**2 + (y - d)**2) < 0.2)))",
+        SIGNALS,
+    )
+    assert not fast._distance_children(mixed.tree.arg.arg.args, "max")[2]
+    rng = np.random.default_rng(17)
+    for trial in range(24):
+        k = int(rng.integers(2, 9))
+        f = parse(_one_radius(rng, k), SIGNALS)
+        assert fast._distance_children(f.tree.arg.arg.args, "max")[2], str(f)
+        spread = [0.0, 0.05, 0.3, 3.0][trial % 4]
+        offset = [0.0, 0.0, 1e6, 1e-3][trial % 3]
+        centre = rng.uniform(-1, 1, size=len(f.parameters))
+        P = (
+            offset
+            + centre
+            + rng.uniform(-spread, spread, size=(int(rng.integers(8, 30)), len(f.parameters)))
+        )
+        if rng.random() < 0.5:
+            names = f.parameters
+            P[:, names.index("cx1")] = P[:, names.index("cx0")]
+            P[:, names.index("cy1")] = P[:, names.index("cy0")]
+        n, T = int(rng.integers(1, 25)), int(rng.integers(DISTANCE_MIN_STEPS, 260))
+        X = offset + np.cumsum(rng.normal(scale=0.03, size=(n, T, 2)), axis=1)
+        X += rng.uniform(-1, 1, (n, 1, 2))
+        if rng.random() < 0.5:
+            X[: n // 2] = _near_tie_traces(rng, P, f, n // 2, T)
+        X[:, T // 2 : T // 2 + 20] = X[:, T // 2 : T // 2 + 1]  # standing still
+        lengths = rng.integers(1, T + 1, size=n)
+        padded = X.copy()
+        for j, L in enumerate(lengths):
+            padded[j, L:] = np.nan
+        batch = robustness(f, padded, params=P, lengths=lengths)
+        np.testing.assert_array_equal(batch, _definition(f, padded, P, lengths), err_msg=str(f))
+        for j in rng.choice(len(P), size=2, replace=False):
+            alone = robustness(f, padded, params=P[j], lengths=lengths)
+            np.testing.assert_array_equal(alone, batch[j], err_msg=str(f))
+
+
+def _power_flips(rng, count):
+    """Pairs of offsets (dx, dy) at one radius that ``dx * dx + dy * dy`` and numpy's
+    ``power(., 2.0)`` (what the definition computes) order differently; none where the two
+    agree on this machine."""
+    theta = rng.uniform(0, 2 * np.pi, size=(400_000, 2))
+    dx, dy = 0.5 * np.cos(theta), 0.5 * np.sin(theta)
+    by_mult = dx * dx + dy * dy
+    by_pow = np.power(dx, np.float64(2.0)) + np.power(dy, np.float64(2.0))
+    flip = (by_mult[:, 0] < by_mult[:, 1]) & (by_pow[:, 0] > by_pow[:, 1])
+    return [(dx[k], dy[k]) for k in np.flatnonzero(flip)[:count]]
+
+
+def test_steps_the_search_and_the_definition_order_differently_are_settled_exactly():
+    """The compiled search squares by multiplication, the definition by ``np.power``: where the
+    two order a trace's closest steps differently (up to an ulp), the value is still the
+    definition's, for the union search and for the per-hazard one."""
+    rng = np.random.default_rng(18)
+    flips = _power_flips(rng, 6)
+    for text in (
+        "G(not((sqrt((x - a)**2 + (y - b)**2) < 0.3) or (sqrt((x - c)**2 + (y - d)**2) < 0.3)))",
+        "G(not((sqrt((x - a)**2 + (y - b)**2) < 0.3) or (sqrt((x - c)**2 + (y - d)**2) < 0.2)))",
+    ):
+        f = parse(text, SIGNALS)
+        P = np.zeros((DISTANCE_MIN_VECTORS, 4))
+        P[:, 2:] = 5.0  # the second hazard far away
+        X = np.full((max(1, len(flips)), DISTANCE_MIN_STEPS, 2), -3.0)
+        for j, (dx, dy) in enumerate(flips):  # the step the product ranks first comes first
+            X[j, 10], X[j, 40] = (dx[0], dy[0]), (dx[1], dy[1])
+        np.testing.assert_array_equal(robustness(f, X, params=P), _definition(f, X, P), text)

@@ -281,9 +281,6 @@ def _reduce_nary(n, ctx, op):
 # the anchor pass).
 DISTANCE_MIN_VECTORS = 8
 DISTANCE_MIN_STEPS = 64
-# Where the brackets keep more than this share of the (vector, hazard, trace) triples, every
-# triple is ranked (picking out the kept rows would cost more than it saves).
-DISTANCE_RANK_ALL = 0.75
 # Relative allowance for rounding in the brackets (far more than the few ulps they take).
 DISTANCE_SLACK = 2.0**-30
 # Bound, against ``_abs_bound``, on the float64 rounding of a sum of a few squares.
@@ -357,8 +354,11 @@ def _through(outers, value, ctx: Context):
 def _distance_children(children: tuple, op: str):
     """The children that come down to a squared distance to a parametric point, as (distance,
     steps back up, (signal, offset) pairs, expansion), and the others; no distance children
-    unless at least two, over the same signals."""
-    found, rest = [], []
+    unless at least two, over the same signals. Third: whether those children are one formula
+    of their distance (the same tree once the distance is taken out, like the goal template's
+    hazards of one radius), so that the min (max) over them is that formula of the smallest
+    distance."""
+    found, rest, shapes = [], [], set()
     for child in children:
         chain = _chain(child, op)
         pairs = None if chain is None or chain[1] != "min" else squared_distance(chain[0])
@@ -367,9 +367,18 @@ def _distance_children(children: tuple, op: str):
             rest.append(child)
         else:
             found.append((chain[0], chain[2], pairs, terms))
+            shapes.add(_without(child, chain[0]))
     if len(found) < 2 or len({pairs_signals(pairs) for _, _, pairs, _ in found}) != 1:
-        return (), children
-    return tuple(found), tuple(rest)
+        return (), children, False
+    return tuple(found), tuple(rest), len(shapes) == 1
+
+
+_DISTANCE = ast.Param(" distance")  # not a parsable name
+
+
+def _without(tree, part):
+    """``tree`` with every occurrence of ``part`` replaced by one placeholder."""
+    return _DISTANCE if tree == part else ast.rebuild(tree, lambda c: _without(c, part))
 
 
 def _reduce_distances(children, ctx: Context, op: str):
@@ -377,45 +386,83 @@ def _reduce_distances(children, ctx: Context, op: str):
     parametric point (the section's comment), and the children left to reduce otherwise."""
     if ctx.P is None or ctx.M < DISTANCE_MIN_VECTORS or ctx.T < DISTANCE_MIN_STEPS:
         return None, list(children)
-    found, rest = _distance_children(tuple(children), op)
+    found, rest, alike = _distance_children(tuple(children), op)
     if not found:
         return None, list(children)
-    M, N = ctx.M, ctx.N
-    anchors = _anchors(found, ctx)
-    if not _brackets_pay(anchors):
-        return None, list(children)
-    rest = list(rest)
-    keep = _kept(found, anchors, ctx, op)
-    values = [None] * len(found)
-    groups: dict = {}  # children whose expansions share features are ranked together
-    for i, (_, _, _, terms) in enumerate(found):
-        groups.setdefault(tuple(f for _, f in terms), []).append(i)
-    for members in groups.values():
-        items = [(found[i][0], found[i][3]) for i in members]
-        wanted = keep[members].reshape(len(members) * M, N)
-        if wanted.mean() > DISTANCE_RANK_ALL:  # brackets too wide to pay: rank everything
-            wanted = None
-        ranked, _ = _ranked_reduce(items, ctx, "min", wanted)
-        for i, value in zip(members, ranked):
-            values[i] = value
+    points = _points(found, ctx)
+    samples = ctx.columns[list(pairs_signals(found[0][2])), 0]  # (S, N, T)
+    real = samples if ctx.valid is None else samples[:, ctx.valid]
+    if not (np.isfinite(points).all() and np.isfinite(real).all()):
+        return None, list(children)  # NaN or inf: the ranking path settles them exactly
+    if alike:  # one search over all the points: the smallest distance decides
+        value = _closest_values(found, points, samples, None, None, ctx, union=True)[0]
+        return _through(found[0][1], value, ctx), list(rest)
+    anchors = _anchors(points)
+    if _brackets_pay(anchors):
+        keep, start = _kept(found, anchors, samples, ctx, op)
+    else:
+        keep, start = np.ones((len(found), ctx.M, ctx.N), dtype=bool), None
+    values = _closest_values(found, points, samples, keep, start, ctx)
     ufunc = np.minimum if op == "min" else np.maximum
     out = None
     for i, (_, outers, _, _) in enumerate(found):
         value = np.where(keep[i], _through(outers, values[i], ctx), _FILL[op])
         out = value if out is None else ufunc(out, value)
-    return out, rest
+    return out, list(rest)
 
 
-def _anchors(found, ctx: Context):
+def _points(found, ctx: Context) -> np.ndarray:
+    """(H, M, S): each child's parametric point for each vector, in its signals' order."""
+    return np.array(
+        [
+            [np.broadcast_to(_as_reduced(eval_expr(a, ctx)), (ctx.M, 1))[:, 0] for _, a in pairs]
+            for _, _, pairs, _ in found
+        ]
+    ).transpose(0, 2, 1)
+
+
+def _closest_values(found, points, samples, keep, start, ctx: Context, union=False):
+    """(H, M, N): each kept child's distance at its closest step, as the definition computes
+    it; ``union``: (1, M, N), the smallest over the children. ``closest.closest_steps`` picks
+    the steps; where another step came within rounding of the one picked, the distance is
+    evaluated at every step of that trace (of every child, for ``union``). ``start`` (H, N) or
+    None: the step of each trace to try first for each child."""
+    from cospec.stl.closest import closest_steps  # numba: imported on first use
+
+    hpick, tpick, close, _ = closest_steps(
+        np.moveaxis(samples, 0, -1), ctx.valid, points, keep, start, union
+    )
+    if keep is None:
+        keep = np.ones(hpick.shape, dtype=bool)
+    out = np.full(keep.shape, INF)
+    for r in range(len(keep)):
+        for i, (core, _, _, _) in enumerate(found):
+            m, n = np.nonzero(keep[r] & (hpick[r] == i) & ~close[r])
+            if len(m):
+                picked = ctx.columns[:, 0, n, tpick[r][m, n]][:, :, None, None]  # (S, E, 1, 1)
+                values = eval_expr(core, Context(picked, ctx.P[m], ctx.param_index, None))
+                out[r, m, n] = np.broadcast_to(values, (len(m), 1, 1))[:, 0, 0]
+        m, n = np.nonzero(keep[r] & close[r])
+        for i, (core, _, _, _) in enumerate(found):
+            if len(m) and (union or i == r):
+                whole = ctx.columns[:, 0, n][:, :, None, :]  # (S, E, 1, T)
+                values = np.broadcast_to(
+                    eval_expr(core, Context(whole, ctx.P[m], ctx.param_index, None)),
+                    (len(m), 1, ctx.T),
+                )[:, 0]
+                if ctx.valid is not None:
+                    values = np.where(ctx.valid[n], values, INF)
+                out[r, m, n] = np.minimum(out[r, m, n], values.min(axis=-1))
+    return out
+
+
+def _anchors(points: np.ndarray):
     """Per child: the anchor point (the middle of the box around its points over the vectors)
     as a list of coordinates, and each vector's distance from it (M,)."""
     out = []
-    for _, _, pairs, _ in found:
-        coords = [
-            np.broadcast_to(_as_reduced(eval_expr(a, ctx)), (ctx.M, 1))[:, 0] for _, a in pairs
-        ]
-        centre = [(c.min() + c.max()) / 2 for c in coords]
-        out.append((centre, np.sqrt(sum((c - z) ** 2 for c, z in zip(coords, centre)))))
+    for coords in points:  # (M, S)
+        centre = (coords.min(axis=0) + coords.max(axis=0)) / 2
+        out.append((list(centre), np.sqrt(((coords - centre) ** 2).sum(axis=1))))
     return out
 
 
@@ -430,66 +477,54 @@ def _brackets_pay(anchors) -> bool:
     return bool(np.median(offsets) < np.median(apart.min(axis=1)))
 
 
-def _kept(found, anchors, ctx: Context, op: str) -> np.ndarray:
-    """(H, M, N): False where the brackets show child i cannot decide the min (max)."""
+def _kept(found, anchors, samples, ctx: Context, op: str):
+    """(H, M, N): False where the brackets show child i cannot decide the min (max); and the
+    step of each trace closest to each child's anchor (H, N)."""
     with np.errstate(invalid="ignore", over="ignore"):
-        low, high = _brackets(
-            found, anchors, ctx
-        )  # each (H, M, N): the closest approach lies within
+        # each (H, M, N): the closest approach lies within
+        low, high, start = _brackets(found, anchors, samples, ctx)
     lo = [_through(outers, low[i], ctx) for i, (_, outers, _, _) in enumerate(found)]
     hi = [_through(outers, high[i], ctx) for i, (_, outers, _, _) in enumerate(found)]
     if op == "max":  # each child's value falls as the distance grows
         lo, hi = hi, lo
         best = np.max(lo, axis=0)  # some child reaches at least this
         slack = DISTANCE_SLACK * np.abs(best) + 1e-300
-        return np.stack([~(h < best - slack) for h in hi])
+        return np.stack([~(h < best - slack) for h in hi]), start
     best = np.min(hi, axis=0)  # some child reaches at most this
     slack = DISTANCE_SLACK * np.abs(best) + 1e-300
-    return np.stack([~(low > best + slack) for low in lo])
+    return np.stack([~(low > best + slack) for low in lo]), start
 
 
-def _brackets(found, anchors, ctx: Context):
+def _brackets(found, anchors, samples, ctx: Context):
     """Lower and upper ends (H, M, N) of each child's closest approach (its expression's min
-    over time), from one exact pass over the anchors (section comment)."""
+    over time), from one pass over the anchors (section comment); and the step of each trace
+    closest to each anchor (H, N), -1 where none is valid."""
+    from cospec.stl.closest import closest_steps
+
     M, N = ctx.M, ctx.N
-    anchor_items, names_all, P_anchor, offsets = [], [], [], []
-    for i, ((_, _, pairs, _), (centre, offset)) in enumerate(zip(found, anchors)):
-        names = [f" anchor{i}_{j}" for j in range(len(pairs))]  # not a parsable name
-        terms = [
-            ast.Pow(ast.BinOp("-", s, ast.Param(nm)), ast.Num(2.0))
-            for (s, _), nm in zip(pairs, names)
-        ]
-        expr = _sum(terms)
-        anchor_items.append((expr, separable_terms(expr)))
-        names_all += names
-        P_anchor += centre
-        offsets.append(offset)
-    index = {nm: k for k, nm in enumerate(names_all)}
-    actx = Context(ctx.columns, np.array([P_anchor]), index, ctx.valid)
-    closest, idx = _ranked_reduce(anchor_items, actx, "min")  # (1, N) each, idx (H, N)
+    centres = np.array([centre for centre, _ in anchors])[:, None, :]  # (H, 1, S)
+    _, idx, _, closest = closest_steps(np.moveaxis(samples, 0, -1), ctx.valid, centres)
+    start, closest = idx[:, 0], closest[:, 0]  # (H, N); no valid step: -1, inf
+    idx = np.maximum(start, 0)
     grow, shrink = 1 + DISTANCE_SLACK, 1 - DISTANCE_SLACK
     low, high = [], []
     traces = np.arange(N)[None, :]
-    for i, (core, _, _, _) in enumerate(found):
-        # computed squares are off the real ones by at most ROUNDING64 * _abs_bound
-        real = closest[i] - ROUNDING64 * _abs_bound(anchor_items[i][0], actx)
-        reach = np.sqrt(np.maximum(real, 0.0)) * shrink - offsets[i][:, None] * grow  # (M, N)
+    for i, (core, _, pairs, _) in enumerate(found):
+        bound = _abs_bound(core, ctx)
+        # computed squares are off the real ones by at most ROUNDING64 * sum_j (|s_j| + |z_j|)**2
+        # over the trace's largest sample and the anchor's coordinates z
+        scale = sum((_largest_sample(ctx) + abs(z)) ** 2 for z in anchors[i][0])
+        real = closest[i] - ROUNDING64 * scale
+        reach = np.sqrt(np.maximum(real, 0.0)) * shrink - anchors[i][1][:, None] * grow  # (M, N)
         real = (np.maximum(reach, 0.0) * shrink) ** 2 * shrink
-        low.append(np.maximum(real - ROUNDING64 * _abs_bound(core, ctx), 0.0))
+        low.append(np.maximum(real - ROUNDING64 * bound, 0.0))
         # the value at the anchor's closest step (as numpy computes it, within the rounding)
         at_step = 0.0
-        for s, a in found[i][2]:
+        for s, a in pairs:
             diff = ctx.columns[s.index, 0, traces, idx[i][None]] - _as_reduced(eval_expr(a, ctx))
             at_step = at_step + diff * diff
-        high.append(np.broadcast_to(at_step + 2 * ROUNDING64 * _abs_bound(core, ctx), (M, N)))
-    return np.array(low), np.array(high)
-
-
-def _sum(items):
-    out = items[0]
-    for item in items[1:]:
-        out = ast.BinOp("+", out, item)
-    return out
+        high.append(np.broadcast_to(at_step + 2 * ROUNDING64 * bound, (M, N)))
+    return np.array(low), np.array(high), start
 
 
 # ---------------------------------------------------------------------------- expressions
@@ -684,7 +719,7 @@ def _reduce_separable(items, ctx: Context, op: str):
     return values[0]
 
 
-def _ranked_reduce(items, ctx: Context, op: str, keep=None):
+def _ranked_reduce(items, ctx: Context, op: str):
     """min or max over time of parameter-and-signal expressions sharing their features.
 
     ``items``: (expression, terms) pairs. A float32 matrix product of the coefficients
@@ -695,9 +730,7 @@ def _ranked_reduce(items, ctx: Context, op: str, keep=None):
     original expression is evaluated at the best-ranked step and, where others come that close,
     at those steps too: the result is the number a plain evaluation gives.
 
-    Returns one (M, N) array per item and the best-ranked step of each row (G*M, N). ``keep``
-    (G*M, N), if given, marks the (row, trace) pairs wanted: the others are not ranked and
-    their values are meaningless.
+    Returns one (M, N) array per item and the best-ranked step of each row (G*M, N).
     """
     M, N = ctx.M, ctx.N
     features = tuple(feat for _, feat in items[0][1])
@@ -716,22 +749,15 @@ def _ranked_reduce(items, ctx: Context, op: str, keep=None):
         bound = _abs_bound(e, ctx)
         reach[rows] = 2.0 * (_rounding(K) * bound + K * UNDERFLOW)
         reach[rows][~(reach[rows] < RANK_LIMIT)] = INF  # overflow or NaN: every step
-    idx, near = _rank(coefs.astype(RANK_DTYPE), features, reach, ctx, keep)
+    idx, near = _rank(coefs.astype(RANK_DTYPE), features, reach, ctx)
     traces = np.arange(N)[None, :]
     ufunc = np.minimum if op == "min" else np.maximum
     out = []
     for g, (e, _) in enumerate(items):
         rows = slice(g * M, (g + 1) * M)
-        if keep is None:
-            picked = ctx.columns[:, 0, traces, idx[rows]][..., None]  # (S, M, N, 1)
-            exact = eval_expr(e, Context(picked, ctx.P, ctx.param_index, None))
-            exact = np.array(np.broadcast_to(exact, (M, N, 1))[..., 0])
-        else:  # only where kept
-            m, n = np.nonzero(keep[rows])
-            picked = ctx.columns[:, 0, n, idx[rows][m, n]][:, :, None, None]  # (S, E, 1, 1)
-            values = eval_expr(e, Context(picked, ctx.P[m], ctx.param_index, None))
-            exact = np.full((M, N), np.nan)
-            exact[m, n] = np.broadcast_to(values, (len(m), 1, 1))[:, 0, 0]
+        picked = ctx.columns[:, 0, traces, idx[rows]][..., None]  # (S, M, N, 1)
+        exact = eval_expr(e, Context(picked, ctx.P, ctx.param_index, None))
+        exact = np.array(np.broadcast_to(exact, (M, N, 1))[..., 0])
         row, n, t = (part[near[0] // M == g] for part in near)
         if len(row):
             m = row - g * M
@@ -746,14 +772,13 @@ def _ranked_reduce(items, ctx: Context, op: str, keep=None):
     return out, idx
 
 
-def _rank(coefs, features, reach, ctx: Context, keep=None):
+def _rank(coefs, features, reach, ctx: Context):
     """Rank the valid steps of each trace by each row of ``coefs @ features``, a few traces at
     a time so that the product stays in cache.
 
     Returns the best step of each (row, trace) (rows, N), and the (row, trace, step) index
     arrays of every other valid step ranked within ``reach`` (rows, N) of the best (an
-    infinite or NaN ranking reaches every step), ordered by row then trace. With ``keep``
-    (rows, N), a chunk of traces ranks only the rows some of its traces keep (others: step 0).
+    infinite or NaN ranking reaches every step), ordered by row then trace.
     """
     N, T = ctx.N, ctx.T
     R, K = coefs.shape
@@ -766,9 +791,7 @@ def _rank(coefs, features, reach, ctx: Context, keep=None):
         buffer = np.empty((K, per * T), dtype=RANK_DTYPE)
     for n0 in range(0, N, per):
         n1 = min(N, n0 + per)
-        rows = np.arange(R) if keep is None else np.flatnonzero(keep[:, n0:n1].any(axis=1))
-        if not len(rows):
-            continue
+        rows = np.arange(R)
         chunk = feats[:, n0 * T : n1 * T] if per == 1 else _features(features, ctx, n0, n1, buffer)
         rank = (coefs[rows] @ chunk).reshape(len(rows) * (n1 - n0), T)  # (row, trace) by step
         valid = None if ctx.valid is None else ctx.valid[n0:n1]
