@@ -418,6 +418,21 @@ def test_version_space_members_stay_inside_and_narrow_with_data() -> None:
         fit(CIRCLE, circle_set(n=10), b, budget=4, version_space=VersionSpaceSettings(-1.0))
 
 
+def test_version_space_walk_starts_from_a_corner_of_the_bounds() -> None:
+    """A best point with several parameters at their bounds (common in a 16-parameter fit):
+    the chord through it can be a single point with signed zeros at its ends (0.0 to -0.0),
+    which numpy's uniform refuses; the walk must still run and stay inside."""
+    from cospec.mining.problem import Problem
+    from cospec.mining.version_space import VersionSpaceSettings, sample_version_space
+
+    f = stl.parse(CIRCLE, signals=["x", "y"])
+    problem = Problem(f, circle_set(n=40, seed=2), np.array([-2.0, 0.0]), np.array([0.0, 2.0]))
+    problem.evaluate(np.array([[-2.0, 0.0], [0.0, 2.0]]))  # two corners, equally bad
+    for seed in range(4):
+        vs = sample_version_space(problem, VersionSpaceSettings(chains=8, steps=6), seed=seed)
+        assert np.all((vs.members >= problem.lo) & (vs.members <= problem.hi))
+
+
 def test_version_space_disagreement_marks_traces_inside_the_gap() -> None:
     rng = np.random.default_rng(1)
     peaks = np.concatenate([rng.uniform(1.0, 2.5, 15), rng.uniform(4.0, 5.0, 15)])

@@ -144,7 +144,9 @@ def _walk(problem: Problem, seeds_u: np.ndarray, threshold: float, s, rng):
             idx = np.flatnonzero(pending)
             if idx.size == 0:
                 break
-            t = rng.uniform(t_min[idx], t_max[idx])
+            # low + (high - low) * u, as rng.uniform draws it, but a chord of one point with
+            # signed zeros at its ends (0.0 to -0.0, at a corner) is allowed
+            t = t_min[idx] + (t_max[idx] - t_min[idx]) * rng.random(idx.size)
             prop = np.clip(cur[idx] + t[:, None] * d[idx], 0.0, 1.0)
             rob = problem.robustness(lo + prop * span)
             rate = np.atleast_1d(mcr_from_robustness(rob, problem.labels))
