@@ -79,7 +79,7 @@ def test_ranked_reduction_equals_the_definition_on_near_ties():
     rng = np.random.default_rng(11)
     for _ in range(60):
         f = parse(_goal_like(rng), SIGNALS)
-        m = int(rng.choice([1, 3, 9, 14]))  # 8 or more: the distance brackets (fast.py)
+        m = int(rng.choice([1, 3, 9, 14]))  # 2 or more: the closest-approach search (fast.py)
         P = rng.uniform(-1.5, 1.5, size=(m, len(f.parameters)))
         if "cx1" in f.parameters:  # two hazards at the same place: hazard-level ties
             names = f.parameters

@@ -277,9 +277,9 @@ def _reduce_nary(n, ctx, op):
 # trace: it cannot change the min (max). The others are reduced as ``_ranked_reduce`` does,
 # so the result is the number a plain evaluation gives.
 
-# Batches smaller than this, or shorter traces, are reduced without the brackets (not worth
-# the anchor pass).
-DISTANCE_MIN_VECTORS = 8
+# Batches smaller than this, or shorter traces, are ranked instead (the search's anchor pass
+# costs about what ranking one vector does; measured in docs/stl.md).
+DISTANCE_MIN_VECTORS = 2
 DISTANCE_MIN_STEPS = 64
 # Relative allowance for rounding in the brackets (far more than the few ulps they take).
 DISTANCE_SLACK = 2.0**-30
