@@ -267,15 +267,18 @@ def _reduce_nary(n, ctx, op):
 # Children of a conjunction (under min) or disjunction (under max) that come down to the
 # closest approach of the trace to a parametric point, min over t of sum_j (s_j - a_j)**2 with
 # each a_j free of signals (the goal template's hazards), are reduced together for a batch of
-# parameter vectors. Per child i, the points a_i of all vectors are bracketed by one anchor
-# point; the closest approach to the anchor, D_i, is computed once (exactly, as any such
-# minimum), and then for vector m the closest approach to a_mi lies within
-# D_i -+ |a_mi - anchor_i| (the distance to a set moves no faster than the point), while the
-# value at the step closest to the anchor is an upper end. Mapped through the (monotone) steps
-# from the child down to the distance, these brackets bound each child's value, and a child
-# whose bracket cannot reach the best bound of another child is not ranked for that vector and
-# trace: it cannot change the min (max). The others are reduced as ``_ranked_reduce`` does,
-# so the result is the number a plain evaluation gives.
+# parameter vectors by the compiled search of ``closest.py``, which picks the closest step of
+# each trace; the original expression is evaluated there (and, where the search saw a near-tie,
+# at every step), so the result is the number a plain evaluation gives. When the children are
+# one formula of their distance, all of a vector's points are searched at once. Otherwise each
+# child is searched on its own, after brackets: per child i, the points a_i of all vectors are
+# bracketed by one anchor point; the closest approach to the anchor, D_i, is found once, and
+# then for vector m the closest approach to a_mi lies within D_i -+ |a_mi - anchor_i| (the
+# distance to a set moves no faster than the point), while the value at the step closest to
+# the anchor is an upper end. Mapped through the (monotone) steps from the child down to the
+# distance, these brackets bound each child's value, and a child whose bracket cannot reach the
+# best bound of another child is not searched for that vector and trace: it cannot change the
+# min (max).
 
 # Batches smaller than this, or shorter traces, are ranked instead (the search's anchor pass
 # costs about what ranking one vector does; measured in docs/stl.md).
@@ -436,23 +439,23 @@ def _closest_values(found, points, samples, keep, start, ctx: Context, union=Fal
         keep = np.ones(hpick.shape, dtype=bool)
     out = np.full(keep.shape, INF)
     for r in range(len(keep)):
-        for i, (core, _, _, _) in enumerate(found):
+        children = range(len(found)) if union else (r,)
+        for i in children:
             m, n = np.nonzero(keep[r] & (hpick[r] == i) & ~close[r])
             if len(m):
                 picked = ctx.columns[:, 0, n, tpick[r][m, n]][:, :, None, None]  # (S, E, 1, 1)
-                values = eval_expr(core, Context(picked, ctx.P[m], ctx.param_index, None))
+                values = eval_expr(found[i][0], Context(picked, ctx.P[m], ctx.param_index, None))
                 out[r, m, n] = np.broadcast_to(values, (len(m), 1, 1))[:, 0, 0]
         m, n = np.nonzero(keep[r] & close[r])
-        for i, (core, _, _, _) in enumerate(found):
-            if len(m) and (union or i == r):
-                whole = ctx.columns[:, 0, n][:, :, None, :]  # (S, E, 1, T)
-                values = np.broadcast_to(
-                    eval_expr(core, Context(whole, ctx.P[m], ctx.param_index, None)),
-                    (len(m), 1, ctx.T),
-                )[:, 0]
-                if ctx.valid is not None:
-                    values = np.where(ctx.valid[n], values, INF)
-                out[r, m, n] = np.minimum(out[r, m, n], values.min(axis=-1))
+        if not len(m):
+            continue
+        whole = ctx.columns[:, 0, n][:, :, None, :]  # (S, E, 1, T)
+        for i in children:
+            values = eval_expr(found[i][0], Context(whole, ctx.P[m], ctx.param_index, None))
+            values = np.broadcast_to(values, (len(m), 1, ctx.T))[:, 0]
+            if ctx.valid is not None:
+                values = np.where(ctx.valid[n], values, INF)
+            out[r, m, n] = np.minimum(out[r, m, n], values.min(axis=-1))
     return out
 
 
