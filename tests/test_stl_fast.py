@@ -177,6 +177,21 @@ def test_distance_children_are_recognised_and_reduced_together():
     assert value is None and len(rest) == 8
 
 
+def _assert_padded_batch_is_the_definition(rng, f, X, P, alone):
+    """Pad X with NaN past random lengths; the batch must equal the definition bit for bit, and
+    ``alone`` vectors taken one at a time must equal their rows of the batch."""
+    n, T, _ = X.shape
+    lengths = rng.integers(1, T + 1, size=n)
+    padded = X.copy()
+    for j, L in enumerate(lengths):
+        padded[j, L:] = np.nan
+    batch = robustness(f, padded, params=P, lengths=lengths)
+    np.testing.assert_array_equal(batch, _definition(f, padded, P, lengths), err_msg=str(f))
+    for j in rng.choice(len(P), size=alone, replace=False):
+        one = robustness(f, padded, params=P[j], lengths=lengths)
+        np.testing.assert_array_equal(one, batch[j], err_msg=str(f))
+
+
 @pytest.mark.parametrize("spread", [0.0, 0.05, 0.3, 3.0])
 def test_distance_brackets_equal_the_definition(spread):
     """Batches of hazard centres (identical, close together or far apart) over traces that
@@ -206,15 +221,7 @@ def test_distance_brackets_equal_the_definition(spread):
         )
         if rng.random() < 0.5:
             X[: n // 2] = _near_tie_traces(rng, P, f, n // 2, T)
-        lengths = rng.integers(1, T + 1, size=n)
-        padded = X.copy()
-        for j, L in enumerate(lengths):
-            padded[j, L:] = np.nan
-        batch = robustness(f, padded, params=P, lengths=lengths)
-        np.testing.assert_array_equal(batch, _definition(f, padded, P, lengths), err_msg=str(f))
-        for j in rng.choice(len(P), size=3, replace=False):
-            alone = robustness(f, padded, params=P[j], lengths=lengths)
-            np.testing.assert_array_equal(alone, batch[j], err_msg=str(f))
+        _assert_padded_batch_is_the_definition(rng, f, X, P, alone=3)
 
 
 def test_distance_brackets_with_large_offsets_and_other_children():
@@ -283,15 +290,7 @@ def test_hazards_of_one_radius_are_one_search_and_equal_the_definition():
         if rng.random() < 0.5:
             X[: n // 2] = _near_tie_traces(rng, P, f, n // 2, T)
         X[:, T // 2 : T // 2 + 20] = X[:, T // 2 : T // 2 + 1]  # standing still
-        lengths = rng.integers(1, T + 1, size=n)
-        padded = X.copy()
-        for j, L in enumerate(lengths):
-            padded[j, L:] = np.nan
-        batch = robustness(f, padded, params=P, lengths=lengths)
-        np.testing.assert_array_equal(batch, _definition(f, padded, P, lengths), err_msg=str(f))
-        for j in rng.choice(len(P), size=2, replace=False):
-            alone = robustness(f, padded, params=P[j], lengths=lengths)
-            np.testing.assert_array_equal(alone, batch[j], err_msg=str(f))
+        _assert_padded_batch_is_the_definition(rng, f, X, P, alone=2)
 
 
 def _power_flips(rng, count):
