@@ -82,12 +82,17 @@ _GOAL_COST = {"cost_margin": 0.1, "cost_limit": 5.0, "pid_integral_clip": 5.0}  
 
 
 def _cpu_presets(
-    quick: tuple[int, int], standard: tuple[int, int], **rl: Any
+    quick: tuple[int, int],
+    standard: tuple[int, int],
+    standard_only: dict[str, Any] | None = None,
+    **rl: Any,
 ) -> dict[str, dict[str, dict[str, Any]]]:
-    """Case.presets for quick and standard: (first, later) steps per preset, the same rl fields."""
+    """Case.presets for quick and standard: (first, later) steps per preset, the same rl fields
+    (and ``standard_only``'s rl fields in standard alone)."""
+    extra = {"quick": {}, "standard": dict(standard_only or {})}
     return {
         name: {
-            "rl": {"total_steps": first, **rl},
+            "rl": {"total_steps": first, **rl, **extra[name]},
             "loop": {"first_steps": first, "later_steps": later},
         }
         for name, (first, later) in (("quick", quick), ("standard", standard))
@@ -216,7 +221,15 @@ def halfcheetah_velocity_case() -> Case:
         # plain TD3 first breaks v_x <= 3.2096 at ~15k steps, 100-160 of 1000 steps per episode
         # from ~23k on; 64x64 is 1.4x faster than 128x128 and learns as well
         presets=_cpu_presets(
-            quick=(50_000, 10_000), standard=(200_000, 50_000), hidden_sizes=(64, 64), **_HC_COST
+            quick=(50_000, 10_000),
+            standard=(200_000, 50_000),
+            # a warm-started 50k-step training under a moved limit can lose part of the policy it
+            # began from (seed 2: rollouts 2255.7, then 1842.3; docs/rl.md): keep the best safe
+            # check, the starting policy included, as the circle does (not in quick: the demo's
+            # figures were measured without it)
+            standard_only={"select_every": 10_000, "select_episodes": 5},
+            hidden_sizes=(64, 64),
+            **_HC_COST,
         ),
         scene={"kind": "time", "signal": "v_x"},
     )
