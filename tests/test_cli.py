@@ -89,3 +89,11 @@ def test_baseline_command_trains_and_evaluates(tmp_path, capsys):
     assert 0.0 <= info["safe_fraction"] <= 1.0 and info["episode_cost"] >= 0.0
     assert (out / "agent.pt").is_file() and (out / "train" / "metrics.csv").is_file()
     assert "true-stl: return" in capsys.readouterr().out
+
+
+def test_set_reads_true_and_false_as_yaml_spells_them():
+    from cospec.cli.train_cmd import parse_set
+
+    fields = {"cost_floor": None, "observe_signals": None, "formula": None}
+    got = parse_set(["cost_floor=true", "observe_signals=False", "formula=G(x < 1)"], fields)
+    assert got == {"cost_floor": True, "observe_signals": False, "formula": "G(x < 1)"}

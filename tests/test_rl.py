@@ -484,8 +484,9 @@ def _filled_pair(**changes):
     return pair
 
 
-def test_fused_critics_update_matches_the_plain_one_on_the_same_batch():
-    plain, fused = _filled_pair()
+@pytest.mark.parametrize("cautious", [{}, {"cost_critics": 2, "cost_floor": True}])
+def test_fused_critics_update_matches_the_plain_one_on_the_same_batch(cautious):
+    plain, fused = _filled_pair(**cautious)
     assert not plain.fused and fused.fused
     assert plain.lagrange.value == fused.lagrange.value
     lp, lf = plain.update(), fused.update()  # same minibatch: same generator state
@@ -508,6 +509,31 @@ def test_fused_critics_update_matches_the_plain_one_on_the_same_batch():
     back = Agent.from_state_dict(sf | {"config": plain.config.to_dict()})
     assert not back.fused
     assert back.update() == pytest.approx(fused.update(), rel=1e-4)
+
+
+@pytest.mark.parametrize("floor", [False, True])
+def test_two_cost_critics_learn_towards_the_larger_target_clipped_at_zero(floor):
+    plain, _ = _filled_pair(cost_critics=2, cost_floor=floor)
+    assert [n for n in plain.state_dict()["nets"] if n.startswith("qc")] == [
+        "qc", "qc2", "qc_target", "qc2_target"]  # fmt: skip
+    with torch.no_grad():  # the target cost critics' values apart, and both below zero
+        for k, shift in ((2, -3.0), (3, -1.0)):
+            plain.critics_target.members[k].net[-1].bias.fill_(shift)
+    cfg, gen = plain.config, plain.torch_gen.get_state()
+    b = plain.buffer.sample(cfg.batch_size, plain.torch_gen)  # the draws update() makes
+    noise = torch.randn(b["act"].shape, generator=plain.torch_gen)
+    plain.torch_gen.set_state(gen)
+    with torch.no_grad():
+        noise = (noise * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
+        nxt = (plain.actor_target(b["next_obs"]) + noise).clamp(-1.0, 1.0)
+        qn = plain.critics_target(b["next_obs"], nxt)
+        best = torch.max(qn[2], qn[3])
+        assert (best > qn[2]).all()  # the larger is the second critic's
+        best = best.clamp_min(0.0) if floor else best
+        yc = b["cost"] + cfg.gamma * (1.0 - b["done"]) * best
+        q = plain.critics(b["obs"], b["act"])
+        expected = sum(torch.mean((q[k] - yc) ** 2) for k in (2, 3)).item()
+    assert plain.update()["cost_critic_loss"] == pytest.approx(expected, rel=1e-5)
 
 
 def test_a_trained_agent_changes_critic_layout_and_device_by_config():

@@ -74,7 +74,8 @@ def parse_set(items: list[str], fields: dict[str, Any]) -> dict[str, Any]:
         try:
             value = ast.literal_eval(text)
         except (ValueError, SyntaxError):
-            value = text
+            # true / false as YAML and JSON spell them; anything else stays text
+            value = {"true": True, "false": False}.get(text.strip().lower(), text)
         out[name] = value
     return out
 

@@ -42,6 +42,10 @@ class TD3Config:
     cost_shape: str = "indicator"  # training cost: indicator | hinge | depth (rl/costs.py)
     cost_margin: float = 0.0  # robustness margin of the training cost, in signal units
     cost_cap: float = 5.0  # depth: the largest training cost of one state
+    cost_critics: int = 1  # cost critics; 2: the target and the actor use the larger of the two
+    #   (TD3's clipped double Q turned towards caution: the actor minimises Q_c, so a single
+    #   critic's errors are chased downwards and compound through the bootstrap)
+    cost_floor: bool = False  # clip the cost critics' target at 0 from below (costs are >= 0)
     multiplier: str = "lagrange"  # lambda by: lagrange (gradient steps, paper) | pid (Stooke 2020)
     lambda_init: float = 0.001  # initial Lagrange multiplier
     lambda_lr: float = 5e-7  # learning rate of the multiplier's optimiser (lagrange)
@@ -79,6 +83,8 @@ class TD3Config:
         from cospec.rl.device import check_device
 
         check_device(self.device)
+        if self.cost_critics not in (1, 2) or isinstance(self.cost_critics, bool):
+            raise ConfigError(f"cost_critics must be 1 or 2, got {self.cost_critics!r}")
         for name in ("select_every", "select_episodes"):
             if not isinstance(getattr(self, name), int) or isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} must be an integer, got {getattr(self, name)!r}")
@@ -151,7 +157,7 @@ class TD3Config:
             raise ConfigError(
                 f"pid_integral_clip must be > 0 or None, got {self.pid_integral_clip}"
             )
-        for name in ("observe_signals", "actor_uses_min_q"):
+        for name in ("observe_signals", "actor_uses_min_q", "cost_floor"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.lambda_max is not None and self.lambda_max < self.lambda_init:

@@ -20,7 +20,7 @@ _ACT = {"relu": F.relu, "tanh": torch.tanh, "elu": F.elu}
 
 
 class PlainCritics(nn.Module):
-    """Members as separate ``Critic`` modules (named q1, q2 and, for TD3-Lagrangian, qc)."""
+    """Members as separate ``Critic`` modules (named q1, q2 and, for TD3-Lagrangian, qc and with two cost critics qc2)."""
 
     fused = False
 
@@ -108,9 +108,9 @@ class EnsembleCritics(nn.Module):
         return [list(self.parameters())]
 
     def clip_groups(self, max_norm: float) -> None:
-        """Clip the gradient norm of the reward critics together and of the cost critic alone,
+        """Clip the gradient norm of the reward critics together and of each cost critic alone,
         as PlainCritics' groups are clipped."""
-        sets = [(0, 2)] + ([(2, 3)] if self.n > 2 else [])
+        sets = [(0, 2)] + [(i, i + 1) for i in range(2, self.n)]
         params = list(self.weights) + list(self.biases)
         for lo, hi in sets:
             grads = [p.grad[lo:hi] for p in params if p.grad is not None]

@@ -21,6 +21,8 @@ from cospec.rl.multiplier import Multiplier, make_multiplier
 from cospec.rl.networks import Actor, Critic
 
 FORMAT = "cospec.rl.agent/2"  # 2: live episodes and epoch statistics under "collector"
+# checkpoint names of the critics: reward critics, then the cost critic(s) of TD3-Lagrangian
+CRITIC_NAMES = ("q1", "q2", "qc", "qc2")
 _PLACEMENT = ("device", "fused_critics")  # fields a trained agent changes by a rebuild
 
 
@@ -77,7 +79,10 @@ class Agent:
         self.actor = Actor(obs_dim, act_dim, cfg.hidden_sizes, cfg.activation, low, high)
         members = [Critic(obs_dim, act_dim, cfg.hidden_sizes, cfg.activation) for _ in "12"]
         if self.lagrangian:
-            members.append(Critic(obs_dim, act_dim, cfg.hidden_sizes, cfg.activation))
+            members += [
+                Critic(obs_dim, act_dim, cfg.hidden_sizes, cfg.activation)
+                for _ in range(cfg.cost_critics)
+            ]
         fused = cfg.fused_critics == "on" or (
             cfg.fused_critics == "auto" and self.device.type == "cuda"
         )
@@ -215,12 +220,15 @@ class Agent:
             q_next = self.critics_target(next_obs, next_act)
             y = b["rew"] + cfg.gamma * not_done * torch.min(q_next[0], q_next[1])
             if lagrangian:
-                yc = b["cost"] + cfg.effective_cost_gamma * not_done * q_next[2]
+                qc_next = _cautious(q_next, 2)
+                if cfg.cost_floor:
+                    qc_next = qc_next.clamp_min(0.0)
+                yc = b["cost"] + cfg.effective_cost_gamma * not_done * qc_next
         q = self.critics(obs, act)
         critic_loss = F.mse_loss(q[0], y) + F.mse_loss(q[1], y)
         total = critic_loss
         if lagrangian:  # independent parameters: one backward and one step serve all members
-            cost_loss = F.mse_loss(q[2], yc)
+            cost_loss = sum(F.mse_loss(q[i], yc) for i in range(2, 2 + cfg.cost_critics))
             total = critic_loss + cost_loss
         self.critic_opt.zero_grad(set_to_none=True)
         total.backward()
@@ -231,12 +239,15 @@ class Agent:
         self.n_updates += 1
         if self.n_updates % cfg.policy_delay == 0:
             pi = self.actor(obs)
-            which = (0,) + ((1,) if cfg.actor_uses_min_q else ()) + ((2,) if lagrangian else ())
+            n_r = 2 if cfg.actor_uses_min_q else 1
+            which = tuple(range(n_r)) + (
+                tuple(range(2, 2 + cfg.cost_critics)) if lagrangian else ()
+            )
             qs = self.critics.some(obs, pi, which)
             qr = torch.min(qs[0], qs[1]) if cfg.actor_uses_min_q else qs[0]
             if lagrangian:
                 lam = self.lam
-                actor_loss = ((-qr + lam * qs[-1]) / (1.0 + lam)).mean()
+                actor_loss = ((-qr + lam * _cautious(qs, n_r)) / (1.0 + lam)).mean()
             else:
                 actor_loss = -qr.mean()
             self.actor_opt.zero_grad(set_to_none=True)
@@ -339,7 +350,7 @@ class Agent:
 
         The layout is the same whatever the device and critic layout (see cospec.rl.critics).
         """
-        names = ("q1", "q2", "qc")
+        names = CRITIC_NAMES
         nets = {"actor": self.actor.state_dict(), "actor_target": self.actor_target.state_dict()}
         for name, sd in zip(names, self.critics.member_states()):
             nets[name] = sd
@@ -404,7 +415,7 @@ class Agent:
         nets = state["nets"]
         agent.actor.load_state_dict(nets["actor"])
         agent.actor_target.load_state_dict(nets["actor_target"])
-        names = ("q1", "q2", "qc")[: 3 if agent.lagrangian else 2]
+        names = CRITIC_NAMES[: 2 + agent.config.cost_critics if agent.lagrangian else 2]
         agent.critics.load_member_states([nets[n] for n in names])
         agent.critics_target.load_member_states([nets[f"{n}_target"] for n in names])
         agent.actor_opt.load_state_dict(state["optimizers"]["actor_opt"])
@@ -447,6 +458,14 @@ class Agent:
         from cospec.rl.checkpoint import load_state
 
         return cls.from_state_dict(load_state(path), device=device)
+
+
+def _cautious(values, first: int) -> torch.Tensor:
+    """The cost critics' value: the larger of ``values[first:]`` (one critic: itself)."""
+    out = values[first]
+    for v in values[first + 1 :]:
+        out = torch.max(out, v)
+    return out
 
 
 def _upgrade(state: dict[str, Any]) -> dict[str, Any]:
