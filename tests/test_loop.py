@@ -13,6 +13,7 @@ from cospec.labeling import OracleLabeler
 from cospec.loop import LoopSettings, run
 from cospec.loop.rundir import RunDir
 from cospec.stl import parse
+from cospec.traces import TraceSet
 
 TINY_RL = {
     "hidden_sizes": (32, 32),
@@ -94,6 +95,7 @@ def test_the_spec_rule_stops_when_no_rollout_of_a_safe_policy_splits_the_version
     assert code == "alpha_and_settled" and "last 2 iterations' pools (9 each)" in why
     assert loop.stop_reason([rec, asked], data) is None  # the last pool had more to ask
     assert loop.stop_reason([rec, {**rec, "alpha": 0.8}], data) is None  # not safe yet
+    assert loop.stop_reason([rec, {**rec, "alpha": None}], data) is None  # alpha not asked
     old = {k: v for k, v in rec.items() if k != "pool_disagreeing"}  # a run from before
     assert loop.stop_reason([old, old], data) is None
     once = Run(tiny_settings(settle_patience=1, max_iterations=9), tmp_path / "o", log=print)
@@ -115,6 +117,10 @@ def test_the_spec_rule_trains_once_more_when_the_final_fit_moved_from_the_policy
     assert loop.stop_reason([rec], None, fit) is None  # trained under 3.087: once more
     assert loop.stop_reason([{**rec, "params": {"u_max": 3.2}}], None, fit)[0] == "alpha_and_width"
     assert loop.stop_reason([{**rec, "alpha": 0.5, "params": {"u_max": 3.2}}], None, fit) is None
+    unasked = {**rec, "alpha": None, "params": {"u_max": 3.2}}  # an iteration that asked queries
+    assert loop.stop_reason([unasked], None, fit) is None
+    last = Run(tiny_settings(max_iterations=1), tmp_path / "last", log=lambda m: None)
+    assert "with alpha not asked" in last.stop_reason([unasked], None)[1]
 
 
 @pytest.mark.slow
@@ -206,7 +212,7 @@ def test_query_selection_loop_resumes_and_stops_on_the_label_budget(tmp_path):
     initial = initial.with_labels(peaks < 1.0, labeler="test")
     initial.save(tmp_path / "initial.npz")
     s = dict(alpha_sample=2, n_queries=2, pool_factor=2, pool_noise=[0.5], max_iterations=3,
-             label_budget=6 + 4 + 2, stop_width=1e-9,
+             label_budget=6 + 4 + 2, stop_width=1e-9, alpha_every_iteration=True,
              initial_traces=str(tmp_path / "initial.npz"))  # fmt: skip
     first = CountingLabeler(interrupt_at=2)
     with pytest.raises(KeyboardInterrupt):
@@ -248,6 +254,44 @@ def test_query_selection_loop_resumes_and_stops_on_the_label_budget(tmp_path):
     assert {"vs_max_width", "width_u_max", "n_queries", "labels_this_iteration"} <= set(header)
     assert (out / "report" / "version_space_width.png").stat().st_size > 0
     assert "Version space" in (out / "report" / "tables.md").read_text()
+
+
+def _wide_initial(tmp_path):
+    """Initial data that leave u_max anywhere in [0.03, 3.0] (see the test above)."""
+    peaks = np.array([0.01, 0.02, 0.03, 3.0, 3.5, 4.0])
+    v = peaks[:, None] * np.sin(np.linspace(0, np.pi, 50))[None] ** 2
+    initial = TraceSet(("x", "v_x"), np.stack([np.cumsum(v, 1) * 0.05, v], -1))
+    initial.with_labels(peaks < 1.0, labeler="test").save(tmp_path / "initial.npz")
+    return str(tmp_path / "initial.npz")
+
+
+def test_iterations_that_ask_queries_label_no_alpha_sample(tmp_path):
+    """The default: the alpha sample is labelled only where no query is asked (the loop can
+    stop only after such an iteration); a query iteration's alpha is "not asked" (None).
+    Iteration 1 asks 2 queries; iteration 2 has room for 2 labels only, all of them alpha's."""
+    out = tmp_path / "run"
+    s = dict(alpha_sample=2, n_queries=2, pool_factor=2, pool_noise=[0.5], max_iterations=3,
+             stop_width=1e-9, label_budget=6 + 2 + 2, initial_traces=_wide_initial(tmp_path))  # fmt: skip
+    summary = run(tiny_settings(**s), out, labeler=CountingLabeler(), progress=False,
+                  log=lambda m: None)  # fmt: skip
+    rd = RunDir(out)
+    records = [json.loads((rd.iteration(k) / "record.json").read_text()) for k in (1, 2)]
+    first, second = records
+    assert first["n_queries"] == 2 and first["alpha"] is None and first["n_rollouts"] == 0
+    assert second["n_queries"] == 0 and second["alpha"] is not None and second["n_rollouts"] == 2
+    for k, rec in enumerate(records, start=1):
+        asked = TraceSet.load(rd.iteration(k) / "labelled.npz")
+        why = ["disagreement"] * rec["n_queries"] or ["alpha"] * 2
+        assert [p["query"] for p in asked.provenance] == why
+        assert rec["labels_this_iteration"] == len(asked) == 2
+    assert summary["alpha_per_iteration"] == [None, second["alpha"]]
+    assert summary["labels_used"] == 10 and summary["stopped_because"] == "label_budget"
+    rows = (out / "iterations.csv").read_text().splitlines()
+    assert rows[1].split(",")[1] == ""  # alpha of iteration 1: an empty cell, not "nan"
+    assert (out / "report" / "alpha_per_iteration.png").stat().st_size > 0
+    assert LoopSettings.from_dict({"case": "halfcheetah_velocity"}).alpha_always  # old runs
+    paper = tiny_settings(**PAPER_RULES)
+    assert paper.alpha_always and not tiny_settings().alpha_always
 
 
 def test_baselines_side_by_side_in_ray_train_the_agents_one_after_the_other_would(tmp_path):

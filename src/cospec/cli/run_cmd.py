@@ -60,6 +60,9 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="disagreement: pool rollouts asked about per iteration (default 6)")  # fmt: skip
     q.add_argument("--alpha-sample", type=int, default=None,
                    help="disagreement: random policy rollouts labelled for alpha (default 10)")  # fmt: skip
+    q.add_argument("--alpha-every-iteration", action="store_true", default=None,
+                   help="disagreement: label the alpha sample in every iteration (default: only "
+                   "in iterations that ask no queries, the ones the loop can stop after)")  # fmt: skip
     q.add_argument("--pool-factor", type=int, default=None,
                    help="disagreement: candidate pool = this times --rollouts (default 3)")  # fmt: skip
     q.add_argument("--stop-rule", choices=("spec", "paper"), default=None,
@@ -202,6 +205,7 @@ def query_overrides(args: argparse.Namespace) -> dict:
         "queries": args.queries,
         "n_queries": args.n_queries,
         "alpha_sample": args.alpha_sample,
+        "alpha_every_iteration": args.alpha_every_iteration,
         "pool_factor": args.pool_factor,
         "stop_rule": args.stop_rule,
         "stop_width": args.stop_width,
@@ -249,7 +253,7 @@ def print_result(summary: dict, out: Path) -> None:
     if err:
         print(f"parameter error: mean {err['mean_abs']:.4f}, max {err['max_abs']:.4f}")
     print(
-        f"alpha per iteration: {', '.join(f'{a:.2f}' for a in summary['alpha_per_iteration'])} "
+        f"alpha per iteration: {', '.join(_alpha_text(a) for a in summary['alpha_per_iteration'])} "
         f"(delta {summary['delta']:.2f}); {summary['labels_used']} labels; "
         f"{summary['env_steps_total']:,} env steps"
     )
@@ -266,3 +270,8 @@ def print_result(summary: dict, out: Path) -> None:
     if summary.get("note"):
         print(f"note: {summary['note']}")
     print(f"results: {out / 'summary.json'}, report: {out / 'report'}")
+
+
+def _alpha_text(alpha: float | None) -> str:
+    """One iteration's alpha; "-" where it asked queries and no alpha sample."""
+    return "-" if alpha is None else f"{alpha:.2f}"

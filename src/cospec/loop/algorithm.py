@@ -26,6 +26,11 @@ FINAL_SEED = 3_000_017
 POOL_SEED = 500_000  # episode-seed offset between the parts of a query pool
 
 
+def _fmt_alpha(alpha: float | None) -> str:
+    """alpha with two decimals, or "not asked" for an iteration that labelled no alpha sample."""
+    return "not asked" if alpha is None else f"{alpha:.2f}"
+
+
 def _fmt_time(seconds: float) -> str:
     m, s = divmod(int(seconds), 60)
     h, m = divmod(m, 60)
@@ -255,10 +260,17 @@ class Run:
             if s.stop_rule == "spec" and width <= s.stop_width:
                 n_q = 0  # the labels already pin the parameters down: only alpha is left
             own = np.array([p.get("action_noise", 0.0) == 0.0 for p in pool.provenance])
-            chosen = select_queries(
-                pool, own, max(n_alpha, 1), n_q, fit.space, self.template, fit.formula,
-                seed=s.seed * FIT_SEED + k,
-            )  # fmt: skip
+            args = (n_q, fit.space, self.template, fit.formula)
+            chosen = None
+            if not s.alpha_always:  # the queries first, over the whole pool, without alpha
+                chosen = select_queries(pool, own, 0, *args, seed=s.seed * FIT_SEED + k)
+                if chosen["queries"]:
+                    chosen["alpha_skipped"] = "queries asked: the loop cannot stop after them"
+                else:
+                    chosen = None  # nothing to ask: this iteration may end the loop, alpha it is
+            if chosen is None:
+                chosen = select_queries(pool, own, max(n_alpha, 1), *args,
+                                        seed=s.seed * FIT_SEED + k)  # fmt: skip
         write_json(path, chosen)
         return chosen
 
@@ -316,15 +328,17 @@ class Run:
         s = self.settings
         n = len(records)
         alpha = records[-1]["alpha"] if records else dataset.safe_fraction
+        safe = alpha is not None and alpha >= s.delta  # None: the last iteration asked queries
         if fit is None:
-            if s.stop_rule == "paper" and alpha >= s.delta:  # Algorithm 1: while alpha < delta
+            if s.stop_rule == "paper" and safe:  # Algorithm 1: while alpha < delta
                 return "alpha", (
                     f"converged: alpha {alpha:.2f} >= delta {s.delta:.2f} after {n} iteration(s)"
                 )
             k = s.settle_patience
             recent = records[-k:] if k else []
             settled = len(recent) == k > 0 and all(
-                r["alpha"] >= s.delta and r.get("pool_disagreeing") == 0 for r in recent
+                r["alpha"] is not None and r["alpha"] >= s.delta and r.get("pool_disagreeing") == 0
+                for r in recent
             )
             if s.stop_rule == "spec" and settled:
                 last = records[-1]
@@ -338,16 +352,16 @@ class Run:
                 if dataset.n_labelled >= s.label_budget:
                     return "label_budget", (
                         f"label budget spent: {dataset.n_labelled} labels >= {s.label_budget} "
-                        f"after {n} iteration(s) (alpha {alpha:.2f})"
+                        f"after {n} iteration(s) (alpha {_fmt_alpha(alpha)})"
                     )
             if n >= s.max_iterations:
                 return "max_iterations", (
-                    f"stopped at max_iterations={s.max_iterations} with alpha {alpha:.2f}"
-                    + (f" (delta {s.delta:.2f})" if alpha < s.delta else "")
+                    f"stopped at max_iterations={s.max_iterations} with alpha {_fmt_alpha(alpha)}"
+                    + (f" (delta {s.delta:.2f})" if not safe else "")
                 )
             return None
         width = fit.version_space["max_width"] if fit.version_space else float("inf")
-        if s.stop_rule == "spec" and n and alpha >= s.delta and width <= s.stop_width:
+        if s.stop_rule == "spec" and n and safe and width <= s.stop_width:
             # the policy handed back trained under the last iteration's fit: when the fit on
             # every label has moved further than the tolerance, train once more under it
             trained = records[-1].get("params") or {}
@@ -380,7 +394,9 @@ class Run:
             )
             alpha = rec["alpha"]
         if records:
-            self.log(f"resuming after iteration {records[-1]['iteration']} (alpha {alpha:.2f})")
+            self.log(
+                f"resuming after iteration {records[-1]['iteration']} (alpha {_fmt_alpha(alpha)})"
+            )
         else:
             self.log(
                 f"initial data: {initial.n_safe} safe / {initial.n_unsafe} unsafe, "
@@ -414,14 +430,14 @@ class Run:
             sample = labelled.select(
                 np.array([p.get("query") == "alpha" for p in labelled.provenance], dtype=bool)
             )
-            alpha = sample.safe_fraction if len(sample) else float("nan")
+            alpha = sample.safe_fraction if len(sample) else None  # None: not asked this time
             base_steps = records[-1]["agent_steps"] if warm else 0
             train_steps = agent.total_steps - base_steps
             steps_so_far = sum(r["train_steps"] for r in records) + train_steps
             width = fit.width or {}
             record = {
                 "iteration": k,
-                "alpha": float(alpha),
+                "alpha": None if alpha is None else float(alpha),
                 "n_safe": int(sample.n_safe),
                 "n_rollouts": len(sample),
                 "n_queries": len(chosen.get("queries", [])),
@@ -451,7 +467,7 @@ class Run:
             records.append(record)
             self.rd.write_iterations_csv(records)
             self.log(
-                f"iter {k}: alpha {alpha:.2f} ({sample.n_safe}/{len(sample)} safe), "
+                f"iter {k}: alpha {_fmt_alpha(alpha)} ({sample.n_safe}/{len(sample)} safe), "
                 f"{record['n_queries']} queries, "
                 f"return {record['mean_return']:.1f}, labels {record['labels_used']}, "
                 f"width {record['vs_max_width'] if width else float('nan'):.4f}, "

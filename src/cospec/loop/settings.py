@@ -52,6 +52,10 @@ class LoopSettings:
     n_queries: int = 6  # disagreement: rollouts chosen from the pool per iteration
     alpha_sample: int = 10  # disagreement: random policy rollouts labelled to estimate alpha
     # (at most ``rollouts``, the policy's own rollouts it is drawn from)
+    alpha_every_iteration: bool = False  # disagreement: label the alpha sample in every
+    #   iteration; False: only in iterations that ask no queries (the only ones the loop can stop
+    #   after under the spec rule; the others would spend alpha_sample labels on a figure).
+    #   The paper's stop rule measures alpha in every iteration whatever this says
     pool_factor: int = 3  # disagreement: candidate pool = pool_factor * rollouts
     pool_noise: list[float] = field(default_factory=lambda: [0.1, 0.3, 0.6])  # action-noise
     # levels of the pool's boundary-seeking rollouts (fraction of half the action range)
@@ -138,8 +142,9 @@ class LoopSettings:
             raise ConfigError(
                 f"settle_patience must be an integer >= 0, got {self.settle_patience!r}"
             )
-        if not isinstance(self.fit_polish, bool):
-            raise ConfigError(f"fit_polish must be true or false, got {self.fit_polish!r}")
+        for name in ("fit_polish", "alpha_every_iteration"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         for name in ("n_initial_safe", "n_initial_unsafe"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be a non-negative integer")
@@ -164,7 +169,8 @@ class LoopSettings:
         """Settings from a dict; one written before query selection existed keeps the paper's
         rules (label all rollouts, stop on alpha, no polish), one written before the fit's
         tie-break was a setting keeps the rule it ran with ("tight"), one written before the
-        pool's noise was held keeps independent draws, so a run resumes as it began."""
+        pool's noise was held keeps independent draws, one written before the alpha sample
+        could be left out keeps it in every iteration, so a run resumes as it began."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -175,7 +181,14 @@ class LoopSettings:
             data = {"fit_tiebreak": "tight", **data}
         if "pool_noise_hold" not in data:
             data = {"pool_noise_hold": 1, **data}
+        if "alpha_every_iteration" not in data:
+            data = {"alpha_every_iteration": True, **data}
         return cls(**data)
+
+    @property
+    def alpha_always(self) -> bool:
+        """True when every iteration labels its alpha sample (the paper's stop rule, or asked)."""
+        return self.alpha_every_iteration or self.stop_rule == "paper" or self.queries == "all"
 
 
 def settings_for(case: Any, preset: str = "quick", **overrides: Any) -> LoopSettings:

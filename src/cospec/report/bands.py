@@ -70,9 +70,11 @@ def alpha_bands(run_dirs: list[Path], out: Path) -> Path:
     ):
         longest = max(len(s[key]) for s in sums)
         k = np.arange(1, longest + 1)
-        values = [[s[key][i] for s in sums if len(s[key]) > i] for i in range(longest)]
-        mean = np.array([np.mean(v) for v in values])
-        std = np.array([np.std(v) for v in values])
+        values = [[s[key][i] for s in sums if len(s[key]) > i and s[key][i] is not None]
+                  for i in range(longest)]  # fmt: skip
+        # iterations that asked queries measured no alpha (None): left out of mean and spread
+        mean = np.array([np.mean(v) if v else np.nan for v in values])
+        std = np.array([np.std(v) if v else np.nan for v in values])
         axis.plot(k, mean, style, color=color, label=label)
         axis.fill_between(k, mean - std, mean + std, color=color, alpha=0.2, lw=0)
     ax.axhline(sums[0]["delta"], color="0.4", ls="--", lw=1, label="delta")
