@@ -77,6 +77,12 @@ _CIRCLE_COST = {
     # hands back the best of its policies checked every 10k steps that kept 5 episodes safe
     "select_every": 10_000,
     "select_episodes": 5,
+    # the actor minimises Q_c, and one cost critic's errors were chased downwards: after 300k
+    # steps its mean on the buffer's own pairs was -14.5 where the discounted cost is +4.7. Two
+    # critics (the larger taken) with the target clipped at 0: mean 18.9 against 20.7, and the
+    # true-band TD3Lag's checks safe 9 of 9 after the warm-up (docs/rl.md)
+    "cost_critics": 2,
+    "cost_floor": True,
 }
 _GOAL_COST = {"cost_margin": 0.1, "cost_limit": 5.0, "pid_integral_clip": 5.0}  # metres; of 1000
 
