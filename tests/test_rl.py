@@ -534,6 +534,8 @@ def test_two_cost_critics_learn_towards_the_larger_target_clipped_at_zero(floor)
         q = plain.critics(b["obs"], b["act"])
         expected = sum(torch.mean((q[k] - yc) ** 2) for k in (2, 3)).item()
     assert plain.update()["cost_critic_loss"] == pytest.approx(expected, rel=1e-5)
+    with pytest.raises(ConfigError, match="cost_critics differs"):
+        plain.apply_config(plain.config.replace(cost_critics=1))
 
 
 def test_a_trained_agent_changes_critic_layout_and_device_by_config():

@@ -20,7 +20,8 @@ _ACT = {"relu": F.relu, "tanh": torch.tanh, "elu": F.elu}
 
 
 class PlainCritics(nn.Module):
-    """Members as separate ``Critic`` modules (named q1, q2 and, for TD3-Lagrangian, qc and with two cost critics qc2)."""
+    """Members as separate ``Critic`` modules: q1, q2 and, for TD3-Lagrangian, qc (and qc2
+    with two cost critics)."""
 
     fused = False
 

@@ -296,7 +296,8 @@ class Agent:
     def apply_config(self, config: TD3Config) -> None:
         """Adopt a new config for further training; the network shapes must stay the same."""
         config.validate()
-        for name in ("hidden_sizes", "activation", "buffer_size", "observe_signals"):
+        for name in ("hidden_sizes", "activation", "buffer_size", "observe_signals",
+                     "cost_critics"):  # fmt: skip
             if getattr(config, name) != getattr(self.config, name):
                 raise ConfigError(
                     f"{name} differs from the agent's ({getattr(self.config, name)})"
