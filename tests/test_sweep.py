@@ -132,7 +132,8 @@ def test_sweep_gives_the_summaries_of_single_runs(tiny_case, single_runs, tmp_pa
     table = format_table(rows)
     assert table.splitlines()[0].split() == ["run", "state", "iteration", "alpha", "env", "steps",
                                              "elapsed"]  # fmt: skip
-    assert f"{single_runs[1]['alpha_per_iteration'][-1]:.2f}" in table.splitlines()[2]
+    last = single_runs[1]["alpha_per_iteration"][-1]  # None: that iteration asked queries
+    assert ("-" if last is None else f"{last:.2f}") in table.splitlines()[2].split()
 
     # the same sweep again redoes nothing
     stamps = file_stamps(out / "tiny_cheetah-s0") | file_stamps(out / "tiny_cheetah-s1")
