@@ -8,6 +8,7 @@ from pathlib import Path
 
 from cospec.cli.train_cmd import add_device_option
 from cospec.errors import ConfigError
+from cospec.loop.queries import format_alpha
 from cospec.mining.problem import TIEBREAKS
 
 LABELERS = ("oracle", "terminal", "folder", "web")
@@ -252,8 +253,9 @@ def print_result(summary: dict, out: Path) -> None:
     err = summary.get("parameter_error")
     if err:
         print(f"parameter error: mean {err['mean_abs']:.4f}, max {err['max_abs']:.4f}")
+    alphas = ", ".join(format_alpha(a) for a in summary["alpha_per_iteration"])
     print(
-        f"alpha per iteration: {', '.join(_alpha_text(a) for a in summary['alpha_per_iteration'])} "
+        f"alpha per iteration: {alphas} "
         f"(delta {summary['delta']:.2f}); {summary['labels_used']} labels; "
         f"{summary['env_steps_total']:,} env steps"
     )
@@ -270,8 +272,3 @@ def print_result(summary: dict, out: Path) -> None:
     if summary.get("note"):
         print(f"note: {summary['note']}")
     print(f"results: {out / 'summary.json'}, report: {out / 'report'}")
-
-
-def _alpha_text(alpha: float | None) -> str:
-    """One iteration's alpha; "-" where it asked queries and no alpha sample."""
-    return "-" if alpha is None else f"{alpha:.2f}"

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from cospec.errors import ConfigError
+from cospec.loop.queries import format_alpha, pool_plan, select_queries
 from cospec.loop.rundir import RunDir, read_json, write_json
 from cospec.loop.settings import LoopSettings
 from cospec.traces import TraceSet
@@ -27,8 +28,7 @@ POOL_SEED = 500_000  # episode-seed offset between the parts of a query pool
 
 
 def _fmt_alpha(alpha: float | None) -> str:
-    """alpha with two decimals, or "not asked" for an iteration that labelled no alpha sample."""
-    return "not asked" if alpha is None else f"{alpha:.2f}"
+    return format_alpha(alpha, missing="not asked")
 
 
 def _fmt_time(seconds: float) -> str:
@@ -192,8 +192,6 @@ class Run:
         Provenance ``action_noise`` tells them apart (0 for the policy's own); the returns and
         costs in the info are those of the policy's own rollouts.
         """
-        from cospec.loop.queries import pool_plan
-
         it = self.rd.iteration(k)
         path, info_path = it / "rollouts.npz", it / "rollouts_eval.json"
         if path.exists() and info_path.exists():
@@ -244,7 +242,6 @@ class Run:
 
     def choose(self, k: int, pool: TraceSet, fit, labels_so_far: int) -> dict[str, Any]:
         """Which pool rollouts are labelled in iteration ``k`` (``queries.json``, cached)."""
-        from cospec.loop.queries import select_queries
 
         path = self.rd.iteration(k) / "queries.json"
         if path.exists():
@@ -260,17 +257,10 @@ class Run:
             if s.stop_rule == "spec" and width <= s.stop_width:
                 n_q = 0  # the labels already pin the parameters down: only alpha is left
             own = np.array([p.get("action_noise", 0.0) == 0.0 for p in pool.provenance])
-            args = (n_q, fit.space, self.template, fit.formula)
-            chosen = None
-            if not s.alpha_always:  # the queries first, over the whole pool, without alpha
-                chosen = select_queries(pool, own, 0, *args, seed=s.seed * FIT_SEED + k)
-                if chosen["queries"]:
-                    chosen["alpha_skipped"] = "queries asked: the loop cannot stop after them"
-                else:
-                    chosen = None  # nothing to ask: this iteration may end the loop, alpha it is
-            if chosen is None:
-                chosen = select_queries(pool, own, max(n_alpha, 1), *args,
-                                        seed=s.seed * FIT_SEED + k)  # fmt: skip
+            chosen = select_queries(
+                pool, own, max(n_alpha, 1), n_q, fit.space, self.template, fit.formula,
+                seed=s.seed * FIT_SEED + k, alpha_only_without_queries=not s.alpha_always,
+            )  # fmt: skip
         write_json(path, chosen)
         return chosen
 

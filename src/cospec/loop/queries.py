@@ -38,10 +38,22 @@ import numpy as np
 
 from cospec.traces import TraceSet
 
-__all__ = ["QUERY_RULES", "STOP_RULES", "pool_plan", "select_queries", "partition_entropy"]
+__all__ = [
+    "QUERY_RULES",
+    "STOP_RULES",
+    "format_alpha",
+    "pool_plan",
+    "select_queries",
+    "partition_entropy",
+]
 
 QUERY_RULES = ("disagreement", "all")
 STOP_RULES = ("spec", "paper")
+
+
+def format_alpha(alpha: float | None, missing: str = "-") -> str:
+    """An iteration's alpha with two decimals; ``missing`` where it labelled no alpha sample."""
+    return missing if alpha is None else f"{alpha:.2f}"
 
 
 def pool_plan(rollouts: int, pool_factor: int, noise: tuple[float, ...]) -> list[tuple[float, int]]:
@@ -73,17 +85,21 @@ def select_queries(
     template: Any,
     fitted: Any,
     seed: int,
+    alpha_only_without_queries: bool = False,
 ) -> dict[str, Any]:
     """Indices into ``pool`` of the alpha sample and of the queries, with their scores.
 
     ``own``: bool mask of the policy's own (noise-free) rollouts. ``space``: the fit's
     ``VersionSpace`` (None: queries nearest the fitted boundary); ``template``: the pSTL template
     (a Formula) the members bind; ``fitted``: the bound fitted formula.
+    ``alpha_only_without_queries``: the queries are picked from the whole pool, and the alpha
+    sample is kept only when none is asked (``alpha_skipped`` says so otherwise).
     """
     rng = np.random.default_rng([seed, 55])
     own_idx = np.flatnonzero(own)
     alpha = np.sort(rng.choice(own_idx, size=min(n_alpha, own_idx.size), replace=False))
-    rest = np.setdiff1d(np.arange(len(pool)), alpha)
+    everything = np.arange(len(pool))
+    rest = everything if alpha_only_without_queries else np.setdiff1d(everything, alpha)
     cand = pool.select(rest)
     from cospec import stl
 
@@ -114,8 +130,12 @@ def select_queries(
         chosen.append(best)
         gains.append(best_key[0] - current)
         current = best_key[0]
+    skipped = alpha_only_without_queries and bool(chosen)
+    if skipped:  # the loop cannot stop after an iteration that asks: no alpha to spend on it
+        alpha = alpha[:0]
     return {
         "alpha": [int(i) for i in alpha],
+        **({"alpha_skipped": "queries asked: the loop cannot stop after them"} if skipped else {}),
         "queries": [int(rest[j]) for j in chosen],
         "disagreement": [float(disagree[j]) for j in chosen],
         "entropy_gain_bits": [float(g) for g in gains],

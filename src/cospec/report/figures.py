@@ -114,7 +114,7 @@ def alpha_curve(run_dir: Path, out: Path) -> Path:
     k = list(range(1, len(s["alpha_per_iteration"]) + 1))
     fig, ax = plt.subplots(figsize=(6, 4))
     alpha = [float("nan") if a is None else a for a in s["alpha_per_iteration"]]  # None: not asked
-    ax.plot(k, alpha, "o", color=COLORS["ours"], label="alpha (safe fraction)")
+    ax.plot(k, alpha, "o-", color=COLORS["ours"], label="alpha (safe fraction)")
     ax.axhline(s["delta"], color="0.4", ls="--", lw=1, label="delta")
     ax.set_ylim(-0.05, 1.05)
     ax.set_xlabel("outer iteration")

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from cospec.fileio import read_json
+from cospec.loop.queries import format_alpha
 from cospec.loop.rundir import BASELINE_KINDS, RunDir
 from cospec.sweep.layout import SweepDir
 
@@ -101,7 +102,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
                 r["run"],
                 r["state"],
                 "-" if r["iteration"] is None else str(r["iteration"]),
-                "-" if r["alpha"] is None else f"{r['alpha']:.2f}",
+                format_alpha(r["alpha"]),
                 f"{r['env_steps']:,}",
                 _fmt_elapsed(r.get("elapsed")),
             )
