@@ -23,13 +23,10 @@ import torch
 
 
 def cost_to_go(costs: np.ndarray, gamma: float) -> np.ndarray:
-    """sum_k gamma^k c_{t+k} for every t of one stream (backwards, one pass)."""
-    out = np.empty(costs.size)
-    acc = 0.0
-    for i in range(costs.size - 1, -1, -1):
-        acc = costs[i] + gamma * acc
-        out[i] = acc
-    return out
+    """sum_k gamma^k c_{t+k} for every t of one stream: a first-order filter run backwards."""
+    from scipy.signal import lfilter
+
+    return lfilter([1.0], [1.0, -gamma], costs[::-1])[::-1]
 
 
 def main(argv: list[str] | None = None) -> dict:
