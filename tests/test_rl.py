@@ -467,6 +467,9 @@ def test_two_envs_resume_exactly_and_keep_episode_bookkeeping(tmp_path):
         train(Cheetah(), f, 10, cfg, progress=False)
 
 
+UPDATE_KEYS = {"critic_loss", "cost_critic_loss", "actor_loss", "actor_saturation"}
+
+
 def _filled_pair(**changes):
     """A plain and a fused agent with the same initial weights and the same replay buffer."""
     cfg = tiny(policy_delay=1, max_grad_norm=0.5, **changes)
@@ -490,7 +493,7 @@ def test_fused_critics_update_matches_the_plain_one_on_the_same_batch(cautious):
     assert not plain.fused and fused.fused
     assert plain.lagrange.value == fused.lagrange.value
     lp, lf = plain.update(), fused.update()  # same minibatch: same generator state
-    assert lp.keys() == lf.keys() == {"critic_loss", "cost_critic_loss", "actor_loss"}
+    assert lp.keys() == lf.keys() == UPDATE_KEYS
     for k in lp:
         assert lf[k] == pytest.approx(lp[k], rel=1e-5)
     sp, sf = plain.state_dict(), fused.state_dict()
@@ -538,6 +541,34 @@ def test_two_cost_critics_learn_towards_the_larger_target_clipped_at_zero(floor)
         plain.apply_config(plain.config.replace(cost_critics=1))
 
 
+def test_the_pre_activation_penalty_adds_to_the_actor_loss_and_pulls_it_off_the_bounds():
+    plain, other = _filled_pair()
+    with torch.no_grad():  # both actors pushed far into tanh's tails
+        for agent in (plain, other):
+            agent.actor.net[-1].bias.fill_(4.0)
+    penalised = plain.config.replace(actor_preact_l2=0.5)
+    plain.apply_config(penalised)
+    gen = plain.torch_gen.get_state()
+    b = plain.buffer.sample(plain.config.batch_size, plain.torch_gen)
+    plain.torch_gen.set_state(gen)
+    with torch.no_grad():
+        pre = plain.actor.net(b["obs"])
+    lp, lo = plain.update(), other.update()  # the same draws, the same weights
+    assert (
+        lp["actor_saturation"]
+        == lo["actor_saturation"]
+        == pytest.approx((pre.abs() > 3).float().mean().item())
+    )
+    extra = 0.5 * pre.square().mean().item()
+    assert lp["actor_loss"] - lo["actor_loss"] == pytest.approx(extra, rel=1e-4)
+    for _ in range(30):
+        plain.update(), other.update()
+    with torch.no_grad():
+        assert plain.actor.net(b["obs"]).abs().mean() < other.actor.net(b["obs"]).abs().mean()
+    with pytest.raises(ConfigError, match="actor_preact_l2"):
+        TD3Config(actor_preact_l2=-1.0)
+
+
 def test_a_trained_agent_changes_critic_layout_and_device_by_config():
     plain, _ = _filled_pair()
     plain.update()
@@ -549,7 +580,7 @@ def test_a_trained_agent_changes_critic_layout_and_device_by_config():
         for k, t in before["nets"][name].items():
             assert torch.equal(after["nets"][name][k], t), f"{name}.{k}"
     assert after["counters"] == before["counters"] and len(plain.buffer) == 200
-    assert set(plain.update()) == {"critic_loss", "cost_critic_loss", "actor_loss"}
+    assert set(plain.update()) == UPDATE_KEYS
 
 
 def test_a_case_trains_with_several_envs_in_whole_steps():

@@ -38,6 +38,8 @@ class TD3Config:
     actor_uses_min_q: bool = (
         True  # actor maximises min(Q1, Q2) (paper) instead of Q1 (TD3/OmniSafe)
     )
+    actor_preact_l2: float = 0.0  # weight of the mean squared pre-tanh output in the actor
+    #   loss: an actor driven to the action bounds sits where tanh is flat and stops learning
     cost_limit: float = 0.0  # d: allowed mean episode cost (sum of training costs per episode)
     cost_shape: str = "indicator"  # training cost: indicator | hinge | depth (rl/costs.py)
     cost_margin: float = 0.0  # robustness margin of the training cost, in signal units
@@ -144,6 +146,7 @@ class TD3Config:
             "pid_ki",
             "pid_kd",
             "select_every",
+            "actor_preact_l2",
         )
         for name in nonneg:
             if not getattr(self, name) >= 0:

@@ -23,6 +23,7 @@ COLUMNS = (
     "critic_loss",
     "cost_critic_loss",
     "actor_loss",
+    "actor_saturation",
     "steps_per_s",
     "wall_s",
 )

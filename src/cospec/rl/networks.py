@@ -36,7 +36,11 @@ class Actor(nn.Module):
         self.register_buffer("centre", (high + low) / 2.0)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.net(obs)) * self.scale + self.centre
+        return self.squash(self.net(obs))
+
+    def squash(self, pre: torch.Tensor) -> torch.Tensor:
+        """The action for the network's pre-tanh output ``pre``."""
+        return torch.tanh(pre) * self.scale + self.centre
 
 
 class Critic(nn.Module):

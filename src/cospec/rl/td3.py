@@ -238,7 +238,8 @@ class Agent:
         actor_loss = None
         self.n_updates += 1
         if self.n_updates % cfg.policy_delay == 0:
-            pi = self.actor(obs)
+            pre = self.actor.net(obs)
+            pi = self.actor.squash(pre)
             n_r = 2 if cfg.actor_uses_min_q else 1
             which = tuple(range(n_r)) + (
                 tuple(range(2, 2 + cfg.cost_critics)) if lagrangian else ()
@@ -250,6 +251,8 @@ class Agent:
                 actor_loss = ((-qr + lam * _cautious(qs, n_r)) / (1.0 + lam)).mean()
             else:
                 actor_loss = -qr.mean()
+            if cfg.actor_preact_l2 > 0:  # keeps the actor off tanh's flat tails
+                actor_loss = actor_loss + cfg.actor_preact_l2 * pre.square().mean()
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward(inputs=list(self.actor.parameters()))
             if cfg.max_grad_norm is not None:
@@ -260,9 +263,11 @@ class Agent:
             with torch.no_grad():
                 torch._foreach_lerp_(self._target_params, self._online, cfg.polyak)
             losses.append(actor_loss)
+            # the share of pre-tanh outputs past +-3, where tanh's slope is below 1%
+            losses.append((pre.detach().abs() > 3.0).float().mean())
         values = torch.stack([x.detach() for x in losses]).cpu().tolist()  # one device sync
         names = ["critic_loss"] + (["cost_critic_loss"] if lagrangian else [])
-        names += ["actor_loss"] if actor_loss is not None else []
+        names += ["actor_loss", "actor_saturation"] if actor_loss is not None else []
         out = dict(zip(names, values))
         for name, value in out.items():
             if not np.isfinite(value):
