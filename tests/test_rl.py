@@ -569,6 +569,25 @@ def test_the_pre_activation_penalty_adds_to_the_actor_loss_and_pulls_it_off_the_
         TD3Config(actor_preact_l2=-1.0)
 
 
+def test_gradient_balance_divides_lambda_by_the_ratio_of_the_critics_action_gradients():
+    # the critics step before the actor: a vanishing critic lr keeps them where they are
+    plain, _ = _filled_pair(cost_grad_balance=True, lambda_init=0.5, critic_lr=1e-12)
+    cfg, gen = plain.config, plain.torch_gen.get_state()
+    b = plain.buffer.sample(cfg.batch_size, plain.torch_gen)
+    plain.torch_gen.set_state(gen)
+    pi = plain.actor(b["obs"]).detach().requires_grad_(True)
+    q = plain.critics(b["obs"], pi)
+    qr, qc = torch.min(q[0], q[1]), q[2]
+    gr = torch.autograd.grad(qr.sum(), pi, retain_graph=True)[0].norm(dim=1).mean()
+    gc = torch.autograd.grad(qc.sum(), pi)[0].norm(dim=1).mean()
+    lam = 0.5 * (gr / gc).item()
+    expected = ((-qr + lam * qc) / (1.0 + lam)).mean().item()
+    out = plain.update()
+    assert out["cost_grad_ratio"] == pytest.approx((gc / gr).item(), rel=1e-4)
+    assert out["actor_loss"] == pytest.approx(expected, rel=1e-4)
+    assert UPDATE_KEYS | {"cost_grad_ratio"} == set(out)
+
+
 def test_a_trained_agent_changes_critic_layout_and_device_by_config():
     plain, _ = _filled_pair()
     plain.update()

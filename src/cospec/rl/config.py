@@ -40,6 +40,9 @@ class TD3Config:
     )
     actor_preact_l2: float = 0.0  # weight of the mean squared pre-tanh output in the actor
     #   loss: an actor driven to the action bounds sits where tanh is flat and stops learning
+    cost_grad_balance: bool = False  # divide lambda in the actor loss by |dQ_c/da| / |dQ_r/da|
+    #   (batch means), so that lambda = 1 weighs the cost critic's action gradient as much as the
+    #   reward critic's whatever their scales (the goal's cost critic's was 20-40x the reward's)
     cost_limit: float = 0.0  # d: allowed mean episode cost (sum of training costs per episode)
     cost_shape: str = "indicator"  # training cost: indicator | hinge | depth (rl/costs.py)
     cost_margin: float = 0.0  # robustness margin of the training cost, in signal units
@@ -160,7 +163,7 @@ class TD3Config:
             raise ConfigError(
                 f"pid_integral_clip must be > 0 or None, got {self.pid_integral_clip}"
             )
-        for name in ("observe_signals", "actor_uses_min_q", "cost_floor"):
+        for name in ("observe_signals", "actor_uses_min_q", "cost_floor", "cost_grad_balance"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.lambda_max is not None and self.lambda_max < self.lambda_init:

@@ -24,6 +24,7 @@ COLUMNS = (
     "cost_critic_loss",
     "actor_loss",
     "actor_saturation",
+    "cost_grad_ratio",
     "steps_per_s",
     "wall_s",
 )

@@ -235,7 +235,7 @@ class Agent:
         self._clip_critics()
         self.critic_opt.step()
         losses = [critic_loss] + ([cost_loss] if lagrangian else [])
-        actor_loss = None
+        actor_loss = ratio = None
         self.n_updates += 1
         if self.n_updates % cfg.policy_delay == 0:
             pre = self.actor.net(obs)
@@ -248,7 +248,13 @@ class Agent:
             qr = torch.min(qs[0], qs[1]) if cfg.actor_uses_min_q else qs[0]
             if lagrangian:
                 lam = self.lam
-                actor_loss = ((-qr + lam * _cautious(qs, n_r)) / (1.0 + lam)).mean()
+                qc = _cautious(qs, n_r)
+                if cfg.cost_grad_balance:  # lambda weighs the two critics' action gradients
+                    gr = torch.autograd.grad(qr.sum(), pi, retain_graph=True)[0]
+                    gc = torch.autograd.grad(qc.sum(), pi, retain_graph=True)[0]
+                    ratio = gc.norm(dim=1).mean() / gr.norm(dim=1).mean().clamp_min(1e-12)
+                    lam = lam / ratio.detach().clamp_min(1e-12)  # a tensor: no device sync
+                actor_loss = ((-qr + lam * qc) / (1.0 + lam)).mean()
             else:
                 actor_loss = -qr.mean()
             if cfg.actor_preact_l2 > 0:  # keeps the actor off tanh's flat tails
@@ -265,9 +271,12 @@ class Agent:
             losses.append(actor_loss)
             # the share of pre-tanh outputs past +-3, where tanh's slope is below 1%
             losses.append((pre.detach().abs() > 3.0).float().mean())
+            if ratio is not None:
+                losses.append(ratio.detach())
         values = torch.stack([x.detach() for x in losses]).cpu().tolist()  # one device sync
         names = ["critic_loss"] + (["cost_critic_loss"] if lagrangian else [])
         names += ["actor_loss", "actor_saturation"] if actor_loss is not None else []
+        names += ["cost_grad_ratio"] if actor_loss is not None and ratio is not None else []
         out = dict(zip(names, values))
         for name, value in out.items():
             if not np.isfinite(value):
