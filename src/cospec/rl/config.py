@@ -42,7 +42,7 @@ class TD3Config:
     #   loss: an actor driven to the action bounds sits where tanh is flat and stops learning
     cost_grad_balance: bool = False  # divide lambda in the actor loss by |dQ_c/da| / |dQ_r/da|
     #   (batch means), so that lambda = 1 weighs the cost critic's action gradient as much as the
-    #   reward critic's whatever their scales (the goal's cost critic's was 20-40x the reward's)
+    #   reward critic's whatever their scales (on the goal the cost critic's was 20-50x the reward's)
     cost_limit: float = 0.0  # d: allowed mean episode cost (sum of training costs per episode)
     cost_shape: str = "indicator"  # training cost: indicator | hinge | depth (rl/costs.py)
     cost_margin: float = 0.0  # robustness margin of the training cost, in signal units

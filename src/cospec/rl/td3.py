@@ -276,7 +276,7 @@ class Agent:
         values = torch.stack([x.detach() for x in losses]).cpu().tolist()  # one device sync
         names = ["critic_loss"] + (["cost_critic_loss"] if lagrangian else [])
         names += ["actor_loss", "actor_saturation"] if actor_loss is not None else []
-        names += ["cost_grad_ratio"] if actor_loss is not None and ratio is not None else []
+        names += ["cost_grad_ratio"] if ratio is not None else []
         out = dict(zip(names, values))
         for name, value in out.items():
             if not np.isfinite(value):
