@@ -541,16 +541,21 @@ def test_two_cost_critics_learn_towards_the_larger_target_clipped_at_zero(floor)
         plain.apply_config(plain.config.replace(cost_critics=1))
 
 
+def _next_batch(agent):
+    """The minibatch the agent's next update() draws, its generator left as it was."""
+    gen = agent.torch_gen.get_state()
+    batch = agent.buffer.sample(agent.config.batch_size, agent.torch_gen)
+    agent.torch_gen.set_state(gen)
+    return batch
+
+
 def test_the_pre_activation_penalty_adds_to_the_actor_loss_and_pulls_it_off_the_bounds():
     plain, other = _filled_pair()
     with torch.no_grad():  # both actors pushed far into tanh's tails
         for agent in (plain, other):
             agent.actor.net[-1].bias.fill_(4.0)
-    penalised = plain.config.replace(actor_preact_l2=0.5)
-    plain.apply_config(penalised)
-    gen = plain.torch_gen.get_state()
-    b = plain.buffer.sample(plain.config.batch_size, plain.torch_gen)
-    plain.torch_gen.set_state(gen)
+    plain.apply_config(plain.config.replace(actor_preact_l2=0.5))
+    b = _next_batch(plain)
     with torch.no_grad():
         pre = plain.actor.net(b["obs"])
     lp, lo = plain.update(), other.update()  # the same draws, the same weights
@@ -572,9 +577,7 @@ def test_the_pre_activation_penalty_adds_to_the_actor_loss_and_pulls_it_off_the_
 def test_gradient_balance_divides_lambda_by_the_ratio_of_the_critics_action_gradients():
     # the critics step before the actor: a vanishing critic lr keeps them where they are
     plain, _ = _filled_pair(cost_grad_balance=True, lambda_init=0.5, critic_lr=1e-12)
-    cfg, gen = plain.config, plain.torch_gen.get_state()
-    b = plain.buffer.sample(cfg.batch_size, plain.torch_gen)
-    plain.torch_gen.set_state(gen)
+    b = _next_batch(plain)
     pi = plain.actor(b["obs"]).detach().requires_grad_(True)
     q = plain.critics(b["obs"], pi)
     qr, qc = torch.min(q[0], q[1]), q[2]
