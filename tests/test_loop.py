@@ -295,22 +295,47 @@ def test_iterations_that_ask_queries_label_no_alpha_sample(tmp_path):
 
 
 def test_baselines_side_by_side_in_ray_train_the_agents_one_after_the_other_would(tmp_path):
-    """Two Ray workers give bit for bit the agents of training the baselines in turn."""
+    """Two Ray workers give bit for bit the agents of training the baselines in turn, and so do
+    baselines begun beside ours' loop (their first 400 steps left open) and continued after it."""
+    import csv
+
     import torch
 
     from cospec.loop.algorithm import Run
+    from cospec.rl import Agent
 
-    agents = {}
-    for workers in (1, 2):
+    agents, rows = {}, {}
+    for way in ("in turn", "side by side", "begun ahead"):
         logs: list[str] = []
-        r = Run(tiny_settings(), tmp_path / f"w{workers}", progress=False, log=logs.append)
+        r = Run(tiny_settings(first_steps=400), tmp_path / way, progress=False, log=logs.append)
         r.prepare(resume=False)
-        agents[workers] = r.baselines(600, workers=workers)
-        assert any("side by side" in m for m in logs) == (workers == 2)
-    assert set(agents[2]) == {"unconstrained", "true_stl"}
-    for kind, one in agents[1].items():
-        two = agents[2][kind]
-        assert one.total_steps == two.total_steps == 600
-        for name, sd in one.state_dict()["nets"].items():
-            for k, t in sd.items():
-                assert torch.equal(t, two.state_dict()["nets"][name][k]), f"{kind} {name}.{k}"
+        ahead = None
+        if way == "begun ahead":
+            ahead = r.start_baselines(workers=2)
+            ahead.wait()  # the loop would run here
+            for kind in ("unconstrained", "true_stl"):
+                cut = Agent.load(r.rd.baseline(kind) / "train" / "checkpoint.pt")
+                assert cut.total_steps == 400 and not (r.rd.baseline(kind) / "agent.pt").exists()
+            assert r.start_baselines(workers=1) is None  # one worker: they wait for the loop
+        try:
+            agents[way] = r.baselines(600, workers=1 if way == "in turn" else 2, ahead=ahead)
+        finally:
+            if ahead is not None:
+                ahead.close()
+        assert any("side by side" in m for m in logs) == (way != "in turn")
+        assert any("beside ours' loop" in m for m in logs) == (way == "begun ahead")
+        with open(r.rd.baseline("true_stl") / "train" / "metrics.csv", newline="") as fh:
+            rows[way] = [
+                (row["env_steps"], row["return"], row["lambda"]) for row in csv.DictReader(fh)
+            ]
+    assert set(agents["side by side"]) == {"unconstrained", "true_stl"}
+    assert rows["begun ahead"] == rows["in turn"]  # no extra row where the first part ended
+    for way in ("side by side", "begun ahead"):
+        for kind, one in agents["in turn"].items():
+            two = agents[way][kind]
+            assert one.total_steps == two.total_steps == 600
+            for name, sd in one.state_dict()["nets"].items():
+                for k, t in sd.items():
+                    assert torch.equal(t, two.state_dict()["nets"][name][k]), (
+                        f"{way} {kind} {name}.{k}"
+                    )

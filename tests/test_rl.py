@@ -669,6 +669,15 @@ def test_selection_hands_back_the_best_safe_check_and_resumes_exactly(tmp_path, 
     assert json.loads((tmp_path / "b" / "selection.json").read_text()) == rec
     _assert_same_agent(whole, resumed)
 
+    # trained in two parts, the first left open off the check grid: as the whole did
+    part = train("circle", CIRCLE_WIDE, 450, cfg, seed=4, progress=False, out_dir=tmp_path / "c",
+                 finish=False)  # fmt: skip
+    assert not (tmp_path / "c" / "selection.json").exists()
+    assert [c["env_steps"] for c in part.collector_state["selection"]["checks"]] == [200, 400]
+    rest = train("circle", CIRCLE_WIDE, 150, agent=part, progress=False, out_dir=tmp_path / "c")
+    assert json.loads((tmp_path / "c" / "selection.json").read_text()) == rec
+    _assert_same_agent(whole, rest)
+
 
 def test_a_warm_started_training_checks_the_policy_it_began_from(tmp_path):
     import json

@@ -148,10 +148,19 @@ class Run:
         result.save(path)
         return result
 
-    def train_agent(self, out: Path, formula, steps_from_base: int, base_agent_path: Path | None):
+    def train_agent(
+        self,
+        out: Path,
+        formula,
+        steps_from_base: int,
+        base_agent_path: Path | None,
+        finish: bool = True,
+    ):
         """Train (or finish training) an agent into ``out``; resumable from its checkpoint.
 
         ``base_agent_path``: the agent to continue (warm start), or None to start afresh.
+        ``finish`` False trains the first ``steps_from_base`` steps of a longer training and
+        leaves only its checkpoint, which a later call continues exactly (no agent.pt yet).
         """
         from cospec.rl import Agent, train
         from cospec.rl.train import CHECKPOINT_NAME
@@ -182,8 +191,10 @@ class Run:
             true_formula=self.true_formula,
             progress=self.progress,
             checkpoint_every=self.settings.checkpoint_every,
+            finish=finish,
         )
-        agent.save(agent_path)
+        if finish:
+            agent.save(agent_path)
         return agent
 
     def rollouts(self, k: int, agent, formula) -> tuple[TraceSet, dict[str, Any]]:
@@ -469,20 +480,58 @@ class Run:
 
     # ------------------------------------------------------------------ after the loop
 
-    def baselines(self, budget: int, workers: int = 1) -> dict[str, Any]:
-        """Baseline 1 (TD3, no cost) and 2 (TD3Lag, true formula) with ``budget`` steps each.
-
-        ``workers`` > 1 trains the unfinished ones side by side as Ray tasks (each its own
-        process, with the same seeds, so the agents are those one after the other would give)."""
-        out: dict[str, Any] = {}
+    def _baseline_kinds(self) -> list[tuple[str, Any]]:
+        """(kind, formula) of the baselines this run trains: plain TD3, then TD3Lag on the true
+        formula where the case has one."""
         if not self.settings.baselines:
-            return out
+            return []
         kinds = [("unconstrained", None)]
         if self.true_formula is not None:
             kinds.append(("true_stl", self.true_formula))
-        else:
+        return kinds
+
+    def _unfinished_baselines(self) -> list[str]:
+        return [
+            k for k, _ in self._baseline_kinds() if not (self.rd.baseline(k) / "agent.pt").exists()
+        ]
+
+    def start_baselines(self, workers: int) -> BaselineTasks | None:
+        """Start the baselines' first steps as Ray tasks beside ours' loop; None where they
+        wait for it (one worker, no baselines, or both trained).
+
+        Their budget is ours' final step count, known only when the loop stops, but never below
+        ``first_steps`` (every iteration trains at least that from scratch, or continues one
+        that did) unless ``baseline_steps`` fixes it. So that many steps are trained now, left
+        open (``finish`` False), and ``baselines`` continues them exactly to the budget."""
+        todo = self._unfinished_baselines()
+        if workers <= 1 or len(todo) < 2:
+            return None
+        steps = int(self.settings.baseline_steps or self.settings.first_steps)
+        self.log(
+            f"baselines {', '.join(todo)}: their first {steps:,} env steps beside ours' loop "
+            f"({len(todo)} Ray tasks of {self.rl_config.threads} thread(s))"
+        )
+        ahead = BaselineTasks(self, todo, steps, workers)
+        ahead.submit(finish=False)
+        return ahead
+
+    def baselines(
+        self, budget: int, workers: int = 1, ahead: BaselineTasks | None = None
+    ) -> dict[str, Any]:
+        """Baseline 1 (TD3, no cost) and 2 (TD3Lag, true formula) with ``budget`` steps each.
+
+        ``workers`` > 1 trains the unfinished ones side by side as Ray tasks (each its own
+        process, with the same seeds, so the agents are those one after the other would give).
+        ``ahead``: the tasks ``start_baselines`` began; they are waited for, then continued."""
+        out: dict[str, Any] = {}
+        kinds = self._baseline_kinds()
+        if not kinds:
+            return out
+        if self.true_formula is None:
             self.log("baseline 2 skipped: the case has no true formula")
-        todo = [kind for kind, _ in kinds if not (self.rd.baseline(kind) / "agent.pt").exists()]
+        if ahead is not None:
+            ahead.wait()
+        todo = self._unfinished_baselines()
         if workers > 1 and len(todo) > 1:
             self._train_baselines_side_by_side(todo, budget, workers)
             todo = []  # trained: train_agent below only loads them
@@ -495,50 +544,16 @@ class Run:
     def _train_baselines_side_by_side(self, kinds: list[str], budget: int, workers: int) -> None:
         """Train the baselines ``kinds`` as Ray tasks, at most ``workers`` at once; each leaves
         its agent.pt (and, while it trains, its checkpoints) where train_agent looks for them."""
-        import ray
-
-        from cospec.raycluster import connect
-
-        threads = self.rl_config.threads
-        started = connect(None, num_cpus=min(workers, len(kinds)) * threads)
         self.log(
             f"baselines {', '.join(kinds)}: {budget:,} env steps each, side by side "
-            f"({len(kinds)} Ray tasks of {threads} thread(s))"
+            f"({len(kinds)} Ray tasks of {self.rl_config.threads} thread(s))"
         )
+        tasks = BaselineTasks(self, kinds, budget, workers)
         try:
-            task = ray.remote(num_cpus=threads, max_retries=0)(train_baseline)
-            settings = self.settings.to_dict()
-            if Path(settings["case"]).is_file():  # a YAML case: the workers may start elsewhere
-                settings["case"] = str(Path(settings["case"]).resolve())
-            root = str(self.rd.root.resolve())
-            refs = {task.remote(settings, root, kind, budget): kind for kind in kinds}
-            self._wait_for_baselines(ray, refs, budget)
+            tasks.submit(finish=True)
+            tasks.wait()
         finally:
-            if started:
-                ray.shutdown()
-
-    def _wait_for_baselines(self, ray, refs: dict[Any, str], budget: int) -> None:
-        """Wait for the tasks, with a progress bar read from their metrics.csv files."""
-        from tqdm.auto import tqdm
-
-        from cospec.rl.metrics import last_env_steps
-
-        pending = list(refs)
-        dirs = [self.rd.baseline(kind) / "train" for kind in refs.values()]
-        bar = tqdm(total=budget * len(refs), disable=not self.progress, unit="step",
-                   dynamic_ncols=True, desc="baselines")  # fmt: skip
-        try:
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1, timeout=5.0)
-                for ref in done:
-                    try:
-                        ray.get(ref)
-                    except ray.exceptions.RayTaskError as exc:
-                        raise exc.as_instanceof_cause() from None
-                    self.log(f"baseline {refs[ref]}: trained")
-                bar.update(sum(min(last_env_steps(d), budget) for d in dirs) - bar.n)
-        finally:
-            bar.close()
+            tasks.close()
 
     def final_evaluation(self, method: str, agent, learned) -> dict[str, Any]:
         """Rollouts of a final policy: return, cost under the true formula, safe fraction."""
@@ -648,6 +663,16 @@ def run(
 
 
 def _run(r: Run, settings: LoopSettings, rd: RunDir, log, baseline_workers: int) -> dict[str, Any]:
+    ahead = r.start_baselines(baseline_workers)
+    try:
+        return _loop_then_baselines(r, settings, rd, log, baseline_workers, ahead)
+    finally:
+        if ahead is not None:
+            ahead.close()
+
+
+def _loop_then_baselines(r: Run, settings: LoopSettings, rd: RunDir, log, baseline_workers: int,
+                         ahead: BaselineTasks | None) -> dict[str, Any]:  # fmt: skip
     from cospec.loop.summary import build_summary
 
     records, dataset = r.iterate()
@@ -668,7 +693,7 @@ def _run(r: Run, settings: LoopSettings, rd: RunDir, log, baseline_workers: int)
     ours = Agent.load(rd.iteration(k) / "agent.pt", device=r.rl_config.device)
     evals = {"ours": r.final_evaluation("ours", ours, learned)}
     budget = settings.baseline_steps or int(ours.total_steps)
-    for kind, agent in r.baselines(budget, workers=baseline_workers).items():
+    for kind, agent in r.baselines(budget, workers=baseline_workers, ahead=ahead).items():
         evals[f"baseline_{kind}"] = r.final_evaluation(f"baseline_{kind}", agent, learned)
     mcr = r.held_out_mcr(learned)
     summary = build_summary(r, records, evals, mcr, (code, reason), dataset, final_fit)
@@ -682,8 +707,75 @@ def _run(r: Run, settings: LoopSettings, rd: RunDir, log, baseline_workers: int)
     return summary
 
 
-def train_baseline(settings: dict[str, Any], root: str, kind: str, budget: int) -> str:
-    """Train (or finish) one baseline of the run in ``root``: the body of a Ray task."""
+class BaselineTasks:
+    """Baselines of a run training as Ray tasks (each one process, ``workers`` at once) to
+    ``steps``: submitted, waited for with a progress bar read from their metrics.csv files,
+    and the local Ray this started shut down on ``close``."""
+
+    def __init__(self, run: Run, kinds: list[str], steps: int, workers: int) -> None:
+        self.run, self.kinds, self.steps, self.workers = run, list(kinds), int(steps), workers
+        self.refs: dict[Any, str] = {}
+        self.started = False
+
+    def submit(self, finish: bool) -> None:
+        import ray
+
+        from cospec.raycluster import connect
+
+        r = self.run
+        threads = r.rl_config.threads
+        self.started = connect(None, num_cpus=min(self.workers, len(self.kinds)) * threads)
+        task = ray.remote(num_cpus=threads, max_retries=0)(train_baseline)
+        settings = r.settings.to_dict()
+        if Path(settings["case"]).is_file():  # a YAML case: the workers may start elsewhere
+            settings["case"] = str(Path(settings["case"]).resolve())
+        root = str(r.rd.root.resolve())
+        self.refs = {
+            task.remote(settings, root, kind, self.steps, finish): kind for kind in self.kinds
+        }
+
+    def wait(self) -> None:
+        """Wait for the tasks; a failed one raises its own error."""
+        import ray
+        from tqdm.auto import tqdm
+
+        from cospec.rl.metrics import last_env_steps
+
+        r, steps = self.run, self.steps
+        pending = list(self.refs)
+        dirs = [r.rd.baseline(kind) / "train" for kind in self.refs.values()]
+        bar = tqdm(total=steps * len(dirs), disable=not r.progress or not pending, unit="step",
+                   dynamic_ncols=True, desc="baselines")  # fmt: skip
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1, timeout=5.0)
+                for ref in done:
+                    try:
+                        ray.get(ref)
+                    except ray.exceptions.RayTaskError as exc:
+                        raise exc.as_instanceof_cause() from None
+                    r.log(f"baseline {self.refs[ref]}: trained to {steps:,} env steps")
+                bar.update(sum(min(last_env_steps(d), steps) for d in dirs) - bar.n)
+        finally:
+            bar.close()
+        self.refs = {}
+
+    def close(self) -> None:
+        """Shut down the local Ray this started (its unfinished tasks end with it; their
+        checkpoints stay, so a resumed run continues them)."""
+        if self.started:
+            import ray
+
+            ray.shutdown()
+            self.started = False
+
+
+def train_baseline(
+    settings: dict[str, Any], root: str, kind: str, budget: int, finish: bool = True
+) -> str:
+    """Train (or finish) one baseline of the run in ``root`` to ``budget`` steps: the body of a
+    Ray task (``finish`` False: its first part, left open; see Run.train_agent)."""
     r = Run(LoopSettings.from_dict(settings), root, progress=False, log=lambda message: None)
-    r.train_agent(r.rd.baseline(kind), r.true_formula if kind == "true_stl" else None, budget, None)
+    formula = r.true_formula if kind == "true_stl" else None
+    r.train_agent(r.rd.baseline(kind), formula, budget, None, finish=finish)
     return kind

@@ -283,10 +283,14 @@ class Collector:
         self.agent.finish_episode(ep["start"], ep["length"], ep["stride"], ep["cost"])
         self._begin(i, self.envs[i])
 
-    def run(self, steps: int, progress: bool = True) -> Agent:
+    def run(self, steps: int, progress: bool = True, finish: bool = True) -> Agent:
         """Collect at least `steps` env steps (whole steps of all envs) with updates; returns
         the agent. Writes a metrics row per epoch and the checkpoints, and a checkpoint at the
-        end; a diverged loss raises TrainingDivergedError naming the last good checkpoint."""
+        end; a diverged loss raises TrainingDivergedError naming the last good checkpoint.
+
+        ``finish`` False leaves the training open, as an interruption after its last step would:
+        no closing metrics row or check off the epoch and check grid, and no selection of the
+        best policy, so a later run from the agent (or its checkpoint) continues it exactly."""
         agent, cfg = self.agent, self.agent.config
         n = len(self.envs)
         rounds = -(-int(steps) // n)
@@ -326,7 +330,8 @@ class Collector:
                 done += n
                 steps_epoch += n
                 spe = cfg.steps_per_epoch
-                if agent.total_steps // spe > before // spe or r == rounds - 1:
+                last = finish and r == rounds - 1
+                if agent.total_steps // spe > before // spe or last:
                     now = time.perf_counter()
                     row = self._epoch_row(now - t0, steps_epoch / max(now - t_epoch, 1e-9))
                     writer.write(row)
@@ -336,7 +341,7 @@ class Collector:
                     )
                 # on the step count itself, so a resumed training checks where an unbroken one does
                 if check_every and (
-                    agent.total_steps // check_every > before // check_every or r == rounds - 1
+                    agent.total_steps // check_every > before // check_every or last
                 ):
                     self._check()
                 if ckpt is not None and every and done // every > (done - n) // every:
@@ -357,7 +362,7 @@ class Collector:
             if self._check_env is not None:
                 self._check_env.close()
                 self._check_env = None
-        if self.selection is not None and self.selection["checks"]:
+        if finish and self.selection is not None and self.selection["checks"]:
             record = self._select()
             if self.out_dir is not None:
                 from cospec.fileio import write_json

@@ -105,6 +105,7 @@ def train(
     true_formula: Any = None,
     progress: bool = True,
     checkpoint_every: int | None = None,
+    finish: bool = True,
 ) -> Agent:
     """Train for `steps` environment steps and return the agent.
 
@@ -114,7 +115,9 @@ def train(
     replay). `case_or_env`: a case name or Case (``config.num_envs`` envs are made), one env,
     or a list of ``num_envs`` envs. `true_formula` is only logged. With `out_dir`, writes
     metrics.csv, TensorBoard events and checkpoint.pt there. With N envs, training runs in
-    whole steps of all N, so it may take up to N - 1 steps more than `steps`.
+    whole steps of all N, so it may take up to N - 1 steps more than `steps`. ``finish`` False
+    trains a first part of a longer training: a later call with the agent goes on as if unbroken
+    (no closing check or selection of the best policy here; see Collector.run).
     """
     if not isinstance(steps, (int, np.integer)) or steps < 0:
         raise ConfigError(f"steps must be a non-negative integer, got {steps!r}")
@@ -166,7 +169,7 @@ def train(
         checkpoint_path=None if out is None else out / CHECKPOINT_NAME,
         checkpoint_every=checkpoint_every,
     )
-    return collector.run(int(steps), progress=progress)
+    return collector.run(int(steps), progress=progress, finish=finish)
 
 
 def make_envs(
