@@ -15,7 +15,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "demo",
         help=f"run the whole method on {DEMO_CASE} (quick preset, oracle labeller)",
         description=f"Run Algorithm 1 and both baselines on {DEMO_CASE} with the quick preset "
-        "and the oracle labeller (about 18 minutes on 2 cores). An interrupted demo resumes; a "
+        "and the oracle labeller (about 14 minutes on 2 cores). An interrupted demo resumes; a "
         "finished one prints its results again.",
     )
     p.add_argument("--out", type=Path, default=Path("runs/demo"))

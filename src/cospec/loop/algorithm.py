@@ -744,8 +744,9 @@ class BaselineTasks:
         r, steps = self.run, self.steps
         pending = list(self.refs)
         dirs = [r.rd.baseline(kind) / "train" for kind in self.refs.values()]
-        bar = tqdm(total=steps * len(dirs), disable=not r.progress or not pending, unit="step",
-                   dynamic_ncols=True, desc="baselines")  # fmt: skip
+        trained = sum(min(last_env_steps(d), steps) for d in dirs)  # begun ahead, or resumed
+        bar = tqdm(total=steps * len(dirs), initial=trained, disable=not r.progress or not pending,
+                   unit="step", dynamic_ncols=True, desc="baselines")  # fmt: skip
         try:
             while pending:
                 done, pending = ray.wait(pending, num_returns=1, timeout=5.0)
