@@ -497,14 +497,14 @@ class Run:
 
     def start_baselines(self, workers: int) -> BaselineTasks | None:
         """Start the baselines' first steps as Ray tasks beside ours' loop; None where they
-        wait for it (one worker, no baselines, or both trained).
+        wait for it (one worker, no baselines, or all trained).
 
         Their budget is ours' final step count, known only when the loop stops, but never below
         ``first_steps`` (every iteration trains at least that from scratch, or continues one
         that did) unless ``baseline_steps`` fixes it. So that many steps are trained now, left
         open (``finish`` False), and ``baselines`` continues them exactly to the budget."""
         todo = self._unfinished_baselines()
-        if workers <= 1 or len(todo) < 2:
+        if workers <= 1 or not todo:
             return None
         steps = int(self.settings.baseline_steps or self.settings.first_steps)
         self.log(
