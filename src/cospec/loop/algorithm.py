@@ -663,6 +663,7 @@ def run(
 
 
 def _run(r: Run, settings: LoopSettings, rd: RunDir, log, baseline_workers: int) -> dict[str, Any]:
+    r.initial_data()  # bad initial traces fail here, before any baseline starts
     ahead = r.start_baselines(baseline_workers)
     try:
         return _loop_then_baselines(r, settings, rd, log, baseline_workers, ahead)
