@@ -65,6 +65,7 @@ class Run:
         self.progress = progress
         self.log = log
         self._labeler = labeler
+        self._initial: TraceSet | None = None  # read or made once, by initial_data
         self.t_start = time.perf_counter()
         self.previous_wall_s = 0.0  # time spent by earlier sessions of a resumed run
 
@@ -98,6 +99,12 @@ class Run:
         write_json(self.rd.settings, self.settings.to_dict())
 
     def initial_data(self) -> TraceSet:
+        """The run's initial labelled traces: the saved copy, else read or made (and saved)."""
+        if self._initial is None:
+            self._initial = self._read_or_make_initial_data()
+        return self._initial
+
+    def _read_or_make_initial_data(self) -> TraceSet:
         path = self.rd.initial
         if path.exists():
             return TraceSet.load(path)
