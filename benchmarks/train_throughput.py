@@ -8,7 +8,8 @@ which every step also does an update, each figure with the CPU or card that prod
 1. Update cost on each device: ms per TD3Lag update with the critics as separate MLPs and as
    one batched ensemble (``fused_critics``), on the same minibatches, interleaved.
 2. cospec beside OmniSafe on the CPU, side by side (``--sequential``: one after the other), one
-   env each: the ratio is the target of issue 11 (>= 2x).
+   env each (``--side-envs N``: cospec with N envs, still one update per env step; OmniSafe
+   keeps its one env): the ratio is the target of issue 11 (>= 2x).
 3. cospec alone on ``--device`` with ``num_envs`` N = each of ``--envs``, one run after the
    other (with ``--device cuda`` the CPU figure is part 2's).
 
@@ -266,6 +267,9 @@ def main() -> None:
     ap.add_argument("--epoch", type=int, default=500, help="steps per epoch (timing window)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads for each run")
     ap.add_argument("--updates", type=int, default=50, help="updates per timing round (part 1)")
+    ap.add_argument(
+        "--side-envs", type=int, default=1, help="cospec's num_envs beside OmniSafe (part 2)"
+    )
     ap.add_argument("--omnisafe-python", type=Path, default=OMNI_PY, metavar="PY")
     ap.add_argument("--install-omnisafe", action="store_true", help="create .venv-omnisafe")
     ap.add_argument(
@@ -305,10 +309,11 @@ def main() -> None:
         omni_py = OMNI_PY
     have_omni = omnisafe_ok(omni_py)
     mode = "one after the other" if args.sequential else "side by side"
-    print(f"2. cospec and OmniSafe 0.5.0 on the CPU, one env each, {mode}", flush=True)
+    envs = "one env each" if args.side_envs == 1 else f"cospec {args.side_envs} envs, OmniSafe 1"
+    print(f"2. cospec and OmniSafe 0.5.0 on the CPU, {envs}, {mode}", flush=True)
     jobs = {
         "cospec TD3Lag": lambda: run_cospec(
-            args.steps, args.start, args.epoch, args.threads, "cpu", 1
+            args.steps, args.start, args.epoch, args.threads, "cpu", args.side_envs
         ),
     }
     if have_omni:

@@ -5,6 +5,7 @@ Used by the sweep (one task per run) and by a run's baselines trained side by si
 
 from __future__ import annotations
 
+import logging
 import os
 
 from cospec.errors import ConfigError
@@ -28,5 +29,10 @@ def connect(address: str | None, num_cpus: int | None = None) -> bool:
         except ConnectionError as exc:
             raise ConfigError(f"--address {address}: no Ray cluster there ({exc})") from None
     else:
+        # a new local cluster gets token authentication by default, and Ray says so on every
+        # start; keep the default (a token), drop the notice
+        logging.getLogger("ray._private.authentication.authentication_token_setup").setLevel(
+            logging.ERROR
+        )
         ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, **common)
     return True
