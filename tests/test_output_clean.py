@@ -33,3 +33,21 @@ def test_a_small_run_leaves_standard_error_empty(tmp_path):
         "trace_002.gif",
     ]
     assert json.loads((out / "summary.json").read_text())["case"] == "halfcheetah_velocity"
+
+
+def test_starting_a_local_ray_cluster_prints_nothing(tmp_path):
+    """Baselines beside the loop and sweeps start a local Ray; Ray's notice that token
+    authentication is on (which it keeps) must not reach the user, nor anything else."""
+    code = (
+        "import ray\n"
+        "from cospec.raycluster import connect\n"
+        "assert connect(None, 1)\n"
+        "assert ray.get(ray.remote(lambda: 6 * 7).remote()) == 42\n"
+        "ray.shutdown()\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONWARNINGS", "RAY_AUTH_MODE")}
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=180, env=env
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
