@@ -97,3 +97,15 @@ def test_set_reads_true_and_false_as_yaml_spells_them():
     fields = {"cost_floor": None, "observe_signals": None, "formula": None}
     got = parse_set(["cost_floor=true", "observe_signals=False", "formula=G(x < 1)"], fields)
     assert got == {"cost_floor": True, "observe_signals": False, "formula": "G(x < 1)"}
+
+
+def test_run_trains_the_baselines_unless_told_not_to():
+    from cospec.cli import build_parser
+    from cospec.cli.run_cmd import settings_from_args
+
+    parser = build_parser()
+    for extra, expected in (([], True), (["--baselines"], True), (["--no-baselines"], False)):
+        args = parser.parse_args(["run", "circle", *extra])
+        assert settings_from_args(args, "circle", 0).baselines is expected, extra
+    # on --resume, only a flag that is given changes the run's setting
+    assert parser.parse_args(["run", "--resume", "runs/x"]).baselines is None

@@ -125,12 +125,14 @@ def test_the_spec_rule_trains_once_more_when_the_final_fit_moved_from_the_policy
 
 @pytest.mark.slow
 def test_two_iterations_interrupted_then_resumed(tmp_path):
-    """The paper's loop (every rollout labelled, stop on alpha), interrupted and resumed."""
+    """The paper's loop (every rollout labelled, stop on alpha), interrupted and resumed without
+    baselines, then resumed once more with them switched on."""
     out = tmp_path / "run"
     logs: list[str] = []
     first = CountingLabeler(interrupt_at=2)
     with pytest.raises(KeyboardInterrupt):
-        run(tiny_settings(**PAPER_RULES), out, labeler=first, progress=False, log=logs.append)
+        run(tiny_settings(**PAPER_RULES, baselines=False), out, labeler=first, progress=False,
+            log=logs.append)  # fmt: skip
     rd = RunDir(out)
     assert first.asked == [1]
     assert rd.completed_iterations() == [1]
@@ -141,11 +143,26 @@ def test_two_iterations_interrupted_then_resumed(tmp_path):
     agent2 = (rd.iteration(2) / "agent.pt").stat().st_mtime_ns
 
     second = CountingLabeler()
-    summary = run(None, out, resume=True, labeler=second, progress=False, log=logs.append)
+    plain = run(None, out, resume=True, labeler=second, progress=False, log=logs.append)
     assert second.asked == [2]  # iteration 1's labels are never asked again
     assert {p.name: p.stat().st_mtime_ns for p in rd.iteration(1).iterdir() if p.is_file()} == stamp
     assert (rd.iteration(2) / "agent.pt").stat().st_mtime_ns == agent2  # not retrained
     assert any("resuming after iteration 1" in m for m in logs)
+    assert set(plain["methods"]) == {"ours"} and not rd.baseline("unconstrained").exists()
+
+    # the finished run gains its baselines by resuming with them on: nothing of ours' loop is
+    # redone or asked again, and ours' figures stay what they were
+    third = CountingLabeler()
+    summary = run(tiny_settings(**PAPER_RULES, baselines=True), out, resume=True, labeler=third,
+                  progress=False, log=logs.append)  # fmt: skip
+    assert third.asked == []
+    assert (rd.iteration(2) / "agent.pt").stat().st_mtime_ns == agent2
+    assert any("baselines on for this run" in m for m in logs)
+    assert json.loads(rd.settings.read_text())["baselines"] is True
+    assert summary["methods"]["ours"] == plain["methods"]["ours"]
+    for key in ("learned_params", "labels_used", "iterations", "stop_reason"):
+        assert summary[key] == plain[key], key
+    assert summary["held_out"]["traces"] > plain["held_out"]["traces"]  # their rollouts too
 
     # the summary on disk is the one returned, with the documented fields
     on_disk = json.loads(rd.summary.read_text())

@@ -28,8 +28,10 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="quick: CPU minutes; standard: CPU budgets of <= ~45 min per training; "
                         "paper: the paper's hyper-parameters")  # fmt: skip
     add_labeler_options(p)
-    p.add_argument("--baselines", action=argparse.BooleanOptionalAction, default=True,
-                   help="also train baseline 1 (TD3) and baseline 2 (TD3Lag, true STL)")  # fmt: skip
+    p.add_argument("--baselines", action=argparse.BooleanOptionalAction, default=None,
+                   help="also train baseline 1 (TD3) and baseline 2 (TD3Lag, true STL) (default: "
+                   "on; with --resume, switches them on or off for the run, e.g. for a finished "
+                   "run that had none)")  # fmt: skip
     p.add_argument("--baseline-steps", type=int, default=None, metavar="N",
                    help="env steps of each baseline (default: as many as ours' final policy)")  # fmt: skip
     p.add_argument("--warm-start", action=argparse.BooleanOptionalAction, default=True,
@@ -178,6 +180,8 @@ def run_command(args: argparse.Namespace) -> int:
             settings.labeler = args.labeler  # who labels may change between sessions
         if args.device:
             settings.rl_overrides["device"] = args.device  # and the machine it runs on
+        if args.baselines is not None:
+            settings.baselines = args.baselines  # ours' loop is the same either way
         labeler = build_labeler(args, settings)
         summary = run(settings, out, resume=True, labeler=labeler, progress=not args.quiet,
                       baseline_workers=workers)  # fmt: skip

@@ -655,6 +655,12 @@ def run(
             stored.labeler = settings.labeler  # who labels may change between sessions
         if settings is not None and "device" in settings.rl_overrides:  # and on which machine
             stored.rl_overrides = {**stored.rl_overrides, "device": settings.rl_overrides["device"]}
+        if settings is not None and settings.baselines != stored.baselines:
+            # the baselines do not touch ours' loop: a finished run gains them (or drops them
+            # from its summary) by resuming; the run directory records the choice
+            stored.baselines = settings.baselines
+            write_json(rd.settings, stored.to_dict())
+            log(f"baselines {'on' if stored.baselines else 'off'} for this run from now on")
         settings = stored
     elif settings is None:
         raise ConfigError("settings are required for a new run")
