@@ -50,6 +50,34 @@ def _f(value, digits=2):
     return "n/a" if value is None else f"{value:,.{digits}f}"
 
 
+def _per_run_table(groups) -> list[str]:
+    """One row per run: what the issues' targets are judged on, seed by seed (mean and worst)."""
+    lines = [
+        "",
+        "Per run (ours beside baseline 2 at the same env steps where the run trained it; "
+        "held-out: the final rollouts of every method the run trained, never fitted):",
+        "",
+        "| case | preset | seed | ours return / cost / safe % | max lambda | B2 return / cost | "
+        "ours / B2 | labels | max parameter error | held-out MCR (traces, unsafe) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for (case, _warm, preset), runs in sorted(groups.items()):
+        for r in sorted(runs, key=lambda r: r["seed"]):
+            o, b2 = r["methods"]["ours"], r["methods"].get("baseline_true_stl")
+            held = r.get("held_out") or {}
+            ratio = "n/a" if not b2 else f"{100 * o['episode_return'] / b2['episode_return']:.1f}%"
+            b2_text = "n/a" if not b2 else f"{b2['episode_return']:,.1f} / {b2['episode_cost']:.2f}"
+            err = (r.get("parameter_error") or {}).get("max_abs")
+            lines.append(
+                f"| {case} | {preset} | {r['seed']} | {o['episode_return']:,.1f} / "
+                f"{o['episode_cost']:.2f} / {100 * o['safe_fraction']:.0f} "
+                f"| {_f(o.get('lambda_max'))} | {b2_text} | {ratio} | {r['labels_used']} "
+                f"| {_f(err, 4)} | {_f(r.get('mcr_learned'), 4)} "
+                f"({held.get('traces', 'n/a')}, {held.get('unsafe', 'n/a')}) |"
+            )
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", type=Path)
@@ -102,6 +130,7 @@ def main() -> None:
                 f"| {_f(_mean([r['mcr_learned'] for r in runs]), 4)} "
                 f"| {_f(None if sf is None else 100 * sf, 0)} |"
             )
+    lines += _per_run_table(groups)
     lines += [
         "",
         "Returns and costs are per episode of the final policies (cost: steps violating the true "
