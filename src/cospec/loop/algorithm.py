@@ -644,6 +644,9 @@ def run(
 ) -> dict[str, Any]:
     """Run (or resume) Algorithm 1 and its baselines in ``out_dir``; returns the summary.
 
+    ``resume``: the run's stored settings apply; of ``settings`` (may be None) only the
+    labeller, the device and whether the baselines train are taken over.
+
     ``baseline_workers`` > 1: the two baselines train side by side as Ray tasks (the same
     agents as one after the other; a machine setting, not part of the run's settings)."""
     rd = RunDir(out_dir)
