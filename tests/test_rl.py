@@ -733,3 +733,93 @@ def test_held_action_noise_strays_from_independent_noise_and_is_checked():
     assert "noise_hold" not in plain.traces.provenance[0]
     with pytest.raises(ConfigError, match="noise_hold"):
         agent.evaluate(1, action_noise=0.3, noise_hold=0)
+
+
+def _shielded_agent(**changes):
+    cfg = tiny(shield_candidates=24, learning_starts=0, start_steps=0, cost_critics=2, **changes)
+    agent = Agent(5, 2, -np.ones(2), np.ones(2), ("v",), cfg, algo="td3lag", seed=2)
+    with torch.no_grad():  # cost values above 0, as a trained cost critic's are
+        for member in agent.critics.members[2:]:
+            member.net[-1].bias += 1.0
+    return agent
+
+
+def _values(agent, obs, acts):
+    """Q_r (min of the reward critics) and Q_c (larger cost critic) of actions at one state."""
+    o = torch.as_tensor(obs, dtype=torch.float32).expand(len(acts), -1)
+    with torch.no_grad():
+        q = agent.critics(o, torch.as_tensor(acts, dtype=torch.float32))
+    return torch.min(q[0], q[1]).numpy(), torch.max(q[2], q[3]).numpy()
+
+
+def test_the_shield_replaces_only_actions_above_its_threshold_by_the_best_allowed_one():
+    agent = _shielded_agent()
+    assert agent.shield_active
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(64, 5)).astype(np.float32)
+    cands = agent.shield_set().numpy()
+    assert cands.shape == (24, 2) and np.all(np.abs(cands) <= 1.0)
+    with torch.no_grad():
+        raw = agent.actor(torch.as_tensor(obs)).numpy()
+    # a threshold between the candidates' cost values, so that every branch of the rule occurs
+    _, qc_all = _values(agent, obs[0], np.concatenate([raw[:1], cands]))
+    agent.config = agent.config.replace(shield_threshold=float(np.median(qc_all)))
+    out, replaced = agent.shield(torch.as_tensor(obs), raw)
+    thr = agent.config.shield_threshold
+    kinds = set()
+    for i in range(len(obs)):
+        acts = np.concatenate([raw[i : i + 1], cands])
+        qr, qc = _values(agent, obs[i], acts)
+        if qc[0] <= thr:
+            expected, kind = acts[0], "kept"
+        elif np.any(qc <= thr):
+            allowed = np.where(qc <= thr, qr, -np.inf)
+            expected, kind = acts[int(np.argmax(allowed))], "best allowed"
+        else:
+            expected, kind = acts[int(np.argmin(qc))], "least cost"
+        kinds.add(kind)
+        np.testing.assert_allclose(out[i], expected, rtol=1e-6)
+        assert replaced[i] == (kind != "kept")
+    assert kinds == {"kept", "best allowed", "least cost"}
+    # one observation in, one action out; the fixed candidate set draws no random numbers
+    before = agent.rng.bit_generator.state
+    single = agent.act(obs[3])
+    assert single.shape == (2,) and agent.rng.bit_generator.state == before
+    np.testing.assert_allclose(single, out[3], rtol=1e-6)
+
+
+def test_the_shield_waits_for_the_warm_up_and_is_off_by_default_and_for_plain_td3():
+    agent = _shielded_agent(lambda_warmup_steps=50, shield_threshold=0.0)
+    obs = np.zeros(5, np.float32)
+    assert not agent.shield_active
+    with torch.no_grad():
+        raw = agent.actor(torch.as_tensor(obs)).numpy()
+    np.testing.assert_array_equal(agent.act(obs), raw)
+    agent.total_steps = 50
+    assert agent.shield_active
+    assert not np.array_equal(agent.act(obs), raw)  # threshold 0: nothing passes unchanged
+    off = Agent(5, 2, -np.ones(2), np.ones(2), ("v",), tiny(learning_starts=0), seed=2)
+    assert not off.shield_active
+    td3 = Agent(5, 2, -np.ones(2), np.ones(2), ("v",), tiny(shield_candidates=8), algo="td3")
+    assert not td3.shield_active
+    with pytest.raises(ConfigError, match="shield_candidates"):
+        tiny(shield_candidates=-1)
+    with pytest.raises(ConfigError, match="shield_threshold"):
+        tiny(shield_threshold=-0.5)
+
+
+def test_a_shielded_training_logs_its_rate_and_resumes_exactly(tmp_path):
+    f = formula("G(not(v > 0.2))")
+    cfg = tiny(multiplier="pid", cost_limit=1.0, shield_candidates=16, shield_threshold=0.05)
+    whole = train(Cheetah(max_steps=130), f, 400, cfg, seed=4, progress=False,
+                  out_dir=tmp_path / "whole")  # fmt: skip
+    half = train(Cheetah(max_steps=130), f, 200, cfg, seed=4, progress=False)
+    half.save(tmp_path / "agent.pt")
+    resumed = train(Cheetah(max_steps=130), f, 200, agent=Agent.load(tmp_path / "agent.pt"),
+                    progress=False)  # fmt: skip
+    _assert_same_agent(whole, resumed)
+    with open(tmp_path / "whole" / "metrics.csv", newline="") as fh:
+        rates = [r["shield_rate"] for r in csv.DictReader(fh)]
+    assert rates[0] == ""  # before learning_starts the shield is off
+    logged = [float(r) for r in rates if r != ""]
+    assert logged and all(0.0 <= r <= 1.0 for r in logged) and max(logged) > 0.0

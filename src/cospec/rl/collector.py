@@ -243,6 +243,12 @@ class Collector:
         n = len(self.envs)
         obs = self.obs.copy()
         actions = agent.explore(obs)
+        if agent.shield_active:  # the share of actions the shield replaced, as an epoch mean
+            st = self._stats()
+            st["loss_sum"]["shield_rate"] = st["loss_sum"].get("shield_rate", 0.0) + (
+                agent.shielded_last / n
+            )
+            st["loss_n"]["shield_rate"] = st["loss_n"].get("shield_rate", 0) + 1
         results = [env.step(actions[i]) for i, env in enumerate(self.envs)]
         signals = np.stack([_signal(r[4]) for r in results])
         costs = agent.costs(signals) if agent.formula is not None else np.zeros(n, np.float32)

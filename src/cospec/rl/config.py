@@ -77,6 +77,12 @@ class TD3Config:
     #   the policy deterministically for select_episodes episodes; the training hands back the
     #   best of those policies that kept every episode safe under its formula (0: the last one)
     select_episodes: int = 5  # episodes per check (fixed reset seeds, so checks compare alike)
+    shield_candidates: int = 0  # >0 (td3lag): a safety layer on the cost critics. Once the
+    #   multiplier's warm-up is over, an action whose Q_c exceeds shield_threshold is replaced by
+    #   the best (by Q_r) of this many fixed candidate actions (spread over the action box) whose
+    #   Q_c is below it, or by the one of lowest Q_c when none is. It acts wherever the agent
+    #   acts (training, checks, rollouts); 0: off, the paper's TD3-Lagrangian
+    shield_threshold: float = 1.0  # Q_c (discounted training cost to come) the shield allows
     extra: dict[str, Any] = field(default_factory=dict)  # free notes kept with the config
 
     def __post_init__(self) -> None:
@@ -90,7 +96,7 @@ class TD3Config:
         check_device(self.device)
         if self.cost_critics not in (1, 2) or isinstance(self.cost_critics, bool):
             raise ConfigError(f"cost_critics must be 1 or 2, got {self.cost_critics!r}")
-        for name in ("select_every", "select_episodes"):
+        for name in ("select_every", "select_episodes", "shield_candidates"):
             if not isinstance(getattr(self, name), int) or isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} must be an integer, got {getattr(self, name)!r}")
         if not isinstance(self.num_envs, int) or self.num_envs < 1:
@@ -150,6 +156,8 @@ class TD3Config:
             "pid_kd",
             "select_every",
             "actor_preact_l2",
+            "shield_threshold",
+            "shield_candidates",
         )
         for name in nonneg:
             if not getattr(self, name) >= 0:

@@ -25,6 +25,7 @@ COLUMNS = (
     "actor_loss",
     "actor_saturation",
     "cost_grad_ratio",
+    "shield_rate",
     "steps_per_s",
     "wall_s",
 )

@@ -105,6 +105,7 @@ class Agent:
         self.total_steps = 0
         self.n_updates = 0
         self.n_episodes = 0
+        self.shielded_last = 0  # actions the shield replaced in the last explore call
         self.formula = None
         self.recent_episodes: deque[tuple[int, int, int]] = deque(maxlen=cfg.cost_window)
         self.recent_costs: deque[float] = deque(maxlen=cfg.cost_window)
@@ -180,22 +181,80 @@ class Agent:
 
     # ------------------------------------------------------------------ acting
     def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-        """Action for one observation (or a batch); deterministic=False adds exploration noise."""
+        """Action for one observation (or a batch); deterministic=False adds exploration noise.
+        With config.shield_candidates the shield has the last word (see shield)."""
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32)).to(self.device)
         with torch.no_grad():
             action = self.actor(obs_t).cpu().numpy()
         if not deterministic:
             noise = self.rng.normal(0.0, self.config.exploration_noise, size=action.shape)
             action = np.clip(action + noise * self._act_scale, self.act_low, self.act_high)
-        return action.astype(np.float32)
+        action = action.astype(np.float32)
+        if self.shield_active:
+            action, replaced = self.shield(obs_t, action)
+            self.shielded_last = int(replaced.sum())
+        return action
 
     def explore(self, obs: np.ndarray) -> np.ndarray:
         """Training-time action(s) for one observation or a batch (one row per env): uniform
         before config.start_steps, else the noisy actor."""
+        self.shielded_last = 0
         if self.total_steps < self.config.start_steps:
             size = (len(obs), self.act_dim) if np.ndim(obs) == 2 else (self.act_dim,)
             return self.rng.uniform(self.act_low, self.act_high, size=size).astype(np.float32)
         return self.act(obs, deterministic=False)
+
+    # ------------------------------------------------------------------ safety layer
+    @property
+    def shield_active(self) -> bool:
+        """True once the shield acts: TD3-Lagrangian with config.shield_candidates > 0, past the
+        multiplier's warm-up and the first update (before those the cost critic is not used)."""
+        cfg = self.config
+        return (
+            self.lagrangian
+            and cfg.shield_candidates > 0
+            and self.total_steps >= max(cfg.lambda_warmup_steps, cfg.learning_starts)
+        )
+
+    def shield_set(self) -> torch.Tensor:
+        """The shield's fixed candidate actions, (shield_candidates, act_dim): the same for every
+        state and drawn from the agent's seed alone, so acting draws no random numbers."""
+        n = self.config.shield_candidates
+        cached = getattr(self, "_shield_cache", None)
+        if cached is None or len(cached) != n or cached.device != self.device:
+            rng = np.random.default_rng([self.seed, 7919])
+            draw = rng.uniform(self.act_low, self.act_high, size=(n, self.act_dim))
+            cached = torch.as_tensor(draw.astype(np.float32), device=self.device)
+            self._shield_cache = cached
+        return cached
+
+    def shield(self, obs: torch.Tensor, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The shield's action(s) for proposed ``action`` at ``obs`` and a bool mask of the rows
+        it replaced. A proposal whose Q_c (the larger of two cost critics) is at most
+        config.shield_threshold stands; otherwise, among the proposal and the candidate set,
+        the one of highest Q_r (min of the reward critics) below the threshold, or if none is
+        below it the one of lowest Q_c."""
+        single = action.ndim == 1
+        prop = torch.as_tensor(action.reshape(-1, self.act_dim), device=self.device)
+        obs_b = obs.reshape(len(prop), self.obs_dim)
+        cands = self.shield_set()
+        b, k = len(prop), len(cands) + 1
+        acts = torch.cat([prop.unsqueeze(1), cands.expand(b, -1, -1)], dim=1)  # (b, k, act)
+        with torch.no_grad():
+            qs = self.critics.some(
+                obs_b.unsqueeze(1).expand(b, k, self.obs_dim).reshape(b * k, self.obs_dim),
+                acts.reshape(b * k, self.act_dim),
+                (0, 1) + tuple(range(2, 2 + self.config.cost_critics)),
+            )
+            qr = torch.min(qs[0], qs[1]).view(b, k)
+            qc = _cautious(qs, 2).view(b, k)
+            ok = qc <= self.config.shield_threshold
+            best_ok = torch.where(ok, qr, torch.full_like(qr, -torch.inf)).argmax(dim=1)
+            pick = torch.where(ok.any(dim=1), best_ok, qc.argmin(dim=1))
+            pick = torch.where(ok[:, 0], torch.zeros_like(pick), pick)
+            out = acts[torch.arange(b, device=self.device), pick].cpu().numpy()
+            replaced = (pick != 0).cpu().numpy()
+        return (out[0] if single else out), replaced
 
     # ------------------------------------------------------------------ learning
     def update(self) -> dict[str, float]:
