@@ -656,7 +656,7 @@ def test_selection_hands_back_the_best_safe_check_and_resumes_exactly(tmp_path, 
     def crash_at_450(self):
         if self.agent.total_steps == 450:
             raise KeyboardInterrupt
-        step(self)
+        return step(self)
 
     monkeypatch.setattr(Collector, "step", crash_at_450)
     with pytest.raises(KeyboardInterrupt):
@@ -823,3 +823,73 @@ def test_a_shielded_training_logs_its_rate_and_resumes_exactly(tmp_path):
     assert rates[0] == ""  # before learning_starts the shield is off
     logged = [float(r) for r in rates if r != ""]
     assert logged and all(0.0 <= r <= 1.0 for r in logged) and max(logged) > 0.0
+
+
+class Recording(gym.Wrapper):
+    """The real env, remembering the actions it was stepped with."""
+
+    signals = SIGNALS
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.actions = []
+
+    def step(self, action):
+        self.actions.append(np.array(action, copy=True))
+        return self.env.step(action)
+
+
+def test_a_held_action_makes_one_transition_of_its_steps_summed():
+    f = formula("G(not(v > 0.2))")
+    env = Recording(Cheetah(max_steps=130))  # 130 = 32 x 4 + 2: each episode ends mid-hold
+    cfg = tiny(action_repeat=4, multiplier="pid", cost_limit=1.0)
+    agent = train(env, f, 300, cfg, seed=6, progress=False)
+    assert agent.total_steps == len(env.actions) == 300  # env steps; 130 + 130 + 40
+    n = len(agent.buffer)
+    assert n == 33 + 33 + 10  # transitions: the last of each episode holds 2 steps
+    sub = agent.buffer.sub[:n]
+    assert sub.tolist().count(2) == 2 and set(sub.tolist()) == {2, 4}
+    # the actions change only between transitions, and each transition stores the action held
+    acts = np.array(env.actions)
+    starts = np.concatenate([[0], np.cumsum(sub)[:-1]])
+    for k, (first, held) in enumerate(zip(starts, sub)):
+        np.testing.assert_array_equal(acts[first : first + held], np.repeat(
+            agent.buffer.act[k : k + 1], held, axis=0))  # fmt: skip
+    # each stored cost counts the violating steps of its transition, the padding excepted
+    per_step = cost(f, agent.buffer.signal[:n].reshape(-1, 1)).reshape(n, 4)
+    expected = (per_step * (np.arange(4) < sub[:, None])).sum(axis=1)
+    np.testing.assert_array_equal(agent.buffer.cost[:n], expected)
+    assert agent.buffer.cost[:n].max() > 1.0  # several violating steps within one transition
+    assert agent.buffer.relabel(agent.costs) == 0  # relabelling gives the same sums
+    # one update per transition: a quarter of one per env step from learning_starts (100) on
+    assert agent.n_updates == (300 - 100 + 1) // 4
+
+
+def test_held_actions_resume_exactly_and_hold_in_evaluation(tmp_path):
+    f = formula("G(not(v > 0.2))")
+    cfg = tiny(action_repeat=3, multiplier="pid", cost_limit=1.0)
+    whole = train(Cheetah(max_steps=120), f, 300, cfg, seed=7, progress=False,
+                  out_dir=tmp_path / "whole")  # fmt: skip
+    half = train(Cheetah(max_steps=120), f, 150, cfg, seed=7, progress=False)
+    half.save(tmp_path / "agent.pt")
+    resumed = Agent.load(tmp_path / "agent.pt")
+    assert resumed.collector_state["episodes"][0]["steps"] == 150 - 120
+    resumed = train(Cheetah(max_steps=120), f, 150, agent=resumed, progress=False)
+    _assert_same_agent(whole, resumed)
+    np.testing.assert_array_equal(whole.buffer.sub[: len(whole.buffer)],
+                                  resumed.buffer.sub[: len(resumed.buffer)])  # fmt: skip
+    with open(tmp_path / "whole" / "metrics.csv", newline="") as fh:
+        lengths = {r["length"] for r in csv.DictReader(fh) if r["length"]}
+    assert lengths == {"120.0"}  # episode lengths in env steps
+    env = Recording(Cheetah(max_steps=50))
+    res = whole.evaluate(2, env=env)
+    assert list(res.lengths) == [50, 50]
+    acts = np.array(env.actions).reshape(2, 50, -1)
+    for ep in acts:
+        for t in range(0, 50, 3):
+            assert np.all(ep[t : t + 3] == ep[t])
+        assert not np.array_equal(ep[0], ep[3]) or not np.array_equal(ep[3], ep[6])
+    with pytest.raises(ConfigError, match="action_repeat"):
+        tiny(action_repeat=0)
+    with pytest.raises(ConfigError, match="action_repeat"):
+        whole.apply_config(whole.config.replace(action_repeat=1))

@@ -13,15 +13,23 @@ class ReplayBuffer:
     """Fixed-capacity ring buffer of (obs, act, reward, next_obs, terminal, signal, cost)."""
 
     FIELDS = ("obs", "act", "rew", "next_obs", "done", "signal", "cost")
+    # with sub_steps > 1 also "sub", the env steps of each transition
 
-    def __init__(self, capacity: int, obs_dim: int, act_dim: int, signal_dim: int) -> None:
+    def __init__(
+        self, capacity: int, obs_dim: int, act_dim: int, signal_dim: int, sub_steps: int = 1
+    ) -> None:
         self.capacity = int(capacity)
+        # env steps per transition (an action held for several steps): each transition keeps
+        # the signal after every one of them, and how many it had (fewer where an episode ended)
+        self.sub_steps = int(sub_steps)
         self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
         self.act = np.zeros((capacity, act_dim), dtype=np.float32)
         self.rew = np.zeros(capacity, dtype=np.float32)
         self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
         self.done = np.zeros(capacity, dtype=np.float32)
-        self.signal = np.zeros((capacity, signal_dim), dtype=np.float64)  # signal after the step
+        shape = (capacity, signal_dim) if self.sub_steps == 1 else (capacity, sub_steps, signal_dim)
+        self.signal = np.zeros(shape, dtype=np.float64)  # signal(s) after the step(s)
+        self.sub = np.ones(capacity if self.sub_steps > 1 else 0, dtype=np.int16)
         self.cost = np.zeros(capacity, dtype=np.float32)
         self.pos = 0  # next slot to write
         self.size = 0  # filled slots
@@ -55,7 +63,14 @@ class ReplayBuffer:
         self.rew[i] = rew
         self.next_obs[i] = next_obs
         self.done[i] = float(terminated)
-        self.signal[i] = signal
+        if self.sub_steps == 1:
+            self.signal[i] = signal
+        else:  # (steps, signal_dim) of 1..sub_steps rows; the rest repeat the last one
+            signal = np.asarray(signal, dtype=np.float64).reshape(-1, self.signal.shape[-1])
+            k = len(signal)
+            self.signal[i, :k] = signal
+            self.signal[i, k:] = signal[-1]
+            self.sub[i] = k
         self.cost[i] = cost
         self.pos = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
@@ -67,13 +82,25 @@ class ReplayBuffer:
         idx = torch.randint(0, self.size, (batch_size,), generator=generator)
         return {name: t.index_select(0, idx) for name, t in self._t.items()}
 
+    def signal_costs(
+        self, cost_of: Callable[[np.ndarray], np.ndarray], slots: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Per-transition costs from the stored signals, `cost_of(signals)` per state summed over
+        a transition's env steps; `slots` None: the filled part, in slot order."""
+        idx = np.arange(self.size) if slots is None else np.asarray(slots)
+        per_state = np.asarray(cost_of(self.signal[idx]), dtype=np.float32)
+        if self.sub_steps == 1:
+            return per_state
+        valid = np.arange(self.sub_steps) < self.sub[idx][:, None]
+        return (per_state * valid).sum(axis=1, dtype=np.float32)
+
     def relabel(self, cost_of: Callable[[np.ndarray], np.ndarray]) -> int:
-        """Recompute every stored cost from its signal with `cost_of(signals)` in one call.
+        """Recompute every stored cost from its signals with `cost_of(signals)` in one call.
 
         Returns the number of transitions whose cost changed.
         """
         n = self.size
-        new = cost_of(self.signal[:n])
+        new = self.signal_costs(cost_of)
         changed = int(np.count_nonzero(new != self.cost[:n]))
         self.cost[:n] = new
         return changed
@@ -96,15 +123,20 @@ class ReplayBuffer:
             "size": n,
             "added": self.added,
         }
-        for name in self.FIELDS:
+        for name in self.fields:
             state[name] = getattr(self, name)[:n].copy()
         return state
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        """The stored arrays of this buffer."""
+        return self.FIELDS + (("sub",) if self.sub_steps > 1 else ())
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Inverse of state_dict (capacity must match)."""
         if int(state["capacity"]) != self.capacity:
             raise ValueError(f"buffer capacity {state['capacity']} != {self.capacity}")
         n = int(state["size"])
-        for name in self.FIELDS:
+        for name in self.fields:
             getattr(self, name)[:n] = state[name]
         self.pos, self.size, self.added = int(state["pos"]), n, int(state["added"])

@@ -50,12 +50,32 @@ def _signal(info: dict[str, Any]) -> np.ndarray:
 
 def updates_due(total_steps: int, cfg: Any) -> int:
     """Gradient updates a run owes after `total_steps` env steps: ``update_every`` x
-    ``updates_per_step`` per round, one round every ``update_every`` steps from
-    ``learning_starts`` on. A function of the step count only, so resuming keeps the schedule."""
+    ``updates_per_step`` / ``action_repeat`` per round (``updates_per_step`` per transition),
+    one round every ``update_every`` steps from ``learning_starts`` on. A function of the step
+    count only, so resuming keeps the schedule."""
     ue = cfg.update_every
     first = max(-(-cfg.learning_starts // ue), 1)
     rounds = max(0, total_steps // ue - first + 1)
-    return int(math.floor(rounds * ue * cfg.updates_per_step + 1e-9))
+    rate = cfg.updates_per_step / getattr(cfg, "action_repeat", 1)
+    return int(math.floor(rounds * ue * rate + 1e-9))
+
+
+def held_step(env: Any, action: np.ndarray, repeat: int) -> tuple[Any, ...]:
+    """Step `env` with `action` held for up to `repeat` steps (fewer if the episode ends).
+
+    Returns (obs, summed reward, terminated, truncated, last info, signals, summed env cost,
+    steps): the signals after each step, ``(steps, n_signals)``, or ``(n_signals,)`` when
+    `repeat` is 1."""
+    reward, env_cost, signals = 0.0, 0.0, []
+    for _ in range(repeat):
+        obs, r, terminated, truncated, info = env.step(action)
+        reward += float(r)
+        env_cost += float(info.get("env_cost", info.get("cost", 0.0)))
+        signals.append(_signal(info))
+        if terminated or truncated:
+            break
+    sig = signals[0] if repeat == 1 else np.stack(signals)
+    return obs, reward, terminated, truncated, info, sig, env_cost, len(signals)
 
 
 class Collector:
@@ -98,8 +118,9 @@ class Collector:
             self._begin(i, env)
             return
         obs, _ = env.reset(seed=ep["seed"])  # every episode starts from its own seed: replayable
-        for action in ep["actions"]:
-            obs, *_ = env.step(np.asarray(action, dtype=np.float32))
+        for action in ep["actions"]:  # a live episode held each of its actions the full repeat
+            for _ in range(self.agent.config.action_repeat):
+                obs, *_ = env.step(np.asarray(action, dtype=np.float32))
         if not ep.get("no_buffer"):  # the stored costs may follow a new formula or shape
             cost = self.agent.stored_cost(ep["start"], ep["length"], ep["stride"])
             if cost is not None:
@@ -118,7 +139,8 @@ class Collector:
             "seed": ep_seed,
             "start": agent.buffer.added + i,  # env i adds its transition i-th in every step
             "stride": len(self.envs),
-            "length": 0,
+            "length": 0,  # transitions
+            "steps": 0,  # env steps
             "return": 0.0,
             "cost": 0.0,
             "env_cost": 0.0,
@@ -136,7 +158,10 @@ class Collector:
         slots = self.agent.buffer.slots(ep["start"], ep["length"], ep["stride"])
         if slots is None:
             return float("nan")
-        return float(formula_costs(self.true_formula, self.agent.buffer.signal[slots]).sum())
+        buffer = self.agent.buffer
+        return float(
+            buffer.signal_costs(lambda x: formula_costs(self.true_formula, x), slots).sum()
+        )
 
     # ------------------------------------------------------------------ statistics
     def _stats(self) -> dict[str, Any]:
@@ -236,8 +261,9 @@ class Collector:
         }
 
     # ------------------------------------------------------------------ stepping
-    def step(self) -> None:
-        """One step of every env (one batched actor call), then the updates that fall due."""
+    def step(self) -> int:
+        """One step of every env (one batched actor call; each action held for
+        ``action_repeat`` env steps), then the updates that fall due; returns the env steps."""
         agent = self.agent
         cfg = agent.config
         n = len(self.envs)
@@ -249,24 +275,28 @@ class Collector:
                 agent.shielded_last / n
             )
             st["loss_n"]["shield_rate"] = st["loss_n"].get("shield_rate", 0) + 1
-        results = [env.step(actions[i]) for i, env in enumerate(self.envs)]
-        signals = np.stack([_signal(r[4]) for r in results])
-        costs = agent.costs(signals) if agent.formula is not None else np.zeros(n, np.float32)
-        for i, (next_obs, reward, terminated, _, info) in enumerate(results):
-            c = float(costs[i])
+        repeat = cfg.action_repeat
+        results = [held_step(env, actions[i], repeat) for i, env in enumerate(self.envs)]
+        taken = 0
+        for i, (next_obs, reward, terminated, _, _, sig, env_cost, steps) in enumerate(results):
+            c = 0.0
+            if agent.formula is not None:  # summed over the env steps the action was held
+                per_state = agent.costs(sig)
+                c = float(per_state) if repeat == 1 else float(per_state.sum(dtype=np.float32))
             next_obs = np.asarray(next_obs, dtype=np.float32)
-            agent.buffer.add(obs[i], actions[i], float(reward), next_obs, bool(terminated),
-                             signals[i], c)  # fmt: skip
+            agent.buffer.add(obs[i], actions[i], reward, next_obs, bool(terminated), sig, c)
             ep = self.episodes[i]
             ep["actions"].append(actions[i])
             ep["length"] += 1
-            ep["return"] += float(reward)
+            ep["steps"] = ep.get("steps", ep["length"] - 1) + steps
+            ep["return"] += reward
             ep["cost"] += c
-            ep["env_cost"] += float(info.get("env_cost", info.get("cost", 0.0)))
+            ep["env_cost"] += env_cost
             self.obs[i] = next_obs
+            taken += steps
         before = agent.total_steps
-        agent.total_steps += n
-        for i, (_, _, terminated, truncated, _) in enumerate(results):
+        agent.total_steps += taken
+        for i, (_, _, terminated, truncated, *_) in enumerate(results):
             if terminated or truncated:
                 self._finish(i)
         st = None
@@ -277,12 +307,13 @@ class Collector:
             for key, value in losses.items():
                 st["loss_sum"][key] = st["loss_sum"].get(key, 0.0) + value
                 st["loss_n"][key] = st["loss_n"].get(key, 0) + 1
+        return taken
 
     def _finish(self, i: int) -> None:
         ep = self.episodes[i]
         st = self._stats()["episodes"]
         st["return"].append(ep["return"])
-        st["length"].append(ep["length"])
+        st["length"].append(ep.get("steps", ep["length"]))  # env steps
         st["cost"].append(ep["cost"])
         st["env_cost"].append(ep["env_cost"])
         st["true_cost"].append(self._episode_true_cost(ep))
@@ -298,13 +329,13 @@ class Collector:
         no closing metrics row or check off the epoch and check grid, and no selection of the
         best policy, so a later run from the agent (or its checkpoint) continues it exactly."""
         agent, cfg = self.agent, self.agent.config
-        n = len(self.envs)
-        rounds = -(-int(steps) // n)
+        n = len(self.envs) * cfg.action_repeat  # env steps per round, unless an episode ends
+        target = agent.total_steps + int(steps)
         writer = MetricsWriter(self.out_dir)
         from tqdm.auto import tqdm
 
         bar = tqdm(
-            total=rounds * n,
+            total=-(-int(steps) // n) * n,
             disable=not progress,
             unit="step",
             dynamic_ncols=True,
@@ -330,13 +361,13 @@ class Collector:
         try:
             if start_check:
                 self._check(warm_start=True)
-            for r in range(rounds):
+            while agent.total_steps < target:
                 before = agent.total_steps
-                self.step()
-                done += n
-                steps_epoch += n
+                taken = self.step()
+                done += taken
+                steps_epoch += taken
                 spe = cfg.steps_per_epoch
-                last = finish and r == rounds - 1
+                last = finish and agent.total_steps >= target
                 if agent.total_steps // spe > before // spe or last:
                     now = time.perf_counter()
                     row = self._epoch_row(now - t0, steps_epoch / max(now - t_epoch, 1e-9))
@@ -350,10 +381,10 @@ class Collector:
                     agent.total_steps // check_every > before // check_every or last
                 ):
                     self._check()
-                if ckpt is not None and every and done // every > (done - n) // every:
+                if ckpt is not None and every and done // every > (done - taken) // every:
                     self.save(ckpt)
                     saved_any = True
-                if done // 100 > (done - n) // 100 or r == rounds - 1:
+                if done // 100 > (done - taken) // 100 or agent.total_steps >= target:
                     bar.update(done - bar.n)
         except TrainingDivergedError as exc:
             where = (

@@ -70,7 +70,9 @@ class TD3Config:
     max_grad_norm: float | None = None  # clip gradient norms of all networks; None: no clipping
     device: str = "auto"  # torch device of the networks: auto (GPU if visible) | cpu | cuda[:i]
     num_envs: int = 1  # envs stepped together in one process, one batched actor call per step
-    updates_per_step: float = 1.0  # gradient updates per env step (x update_every per round)
+    action_repeat: int = 1  # env steps each action is held for: one transition (rewards and
+    #   costs of its steps summed), one actor call; the step counts of this config stay env steps
+    updates_per_step: float = 1.0  # gradient updates per transition (x update_every per round)
     fused_critics: str = "auto"  # Q1, Q2, Q_c as one batched ensemble: auto (GPU) | on | off
     observe_signals: bool = False  # append the case's signals (e.g. x, y) to the observation
     select_every: int = 0  # >0: every this many env steps of a training (and at its end) run
@@ -99,8 +101,10 @@ class TD3Config:
         for name in ("select_every", "select_episodes", "shield_candidates"):
             if not isinstance(getattr(self, name), int) or isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} must be an integer, got {getattr(self, name)!r}")
-        if not isinstance(self.num_envs, int) or self.num_envs < 1:
-            raise ConfigError(f"num_envs must be a positive integer, got {self.num_envs!r}")
+        for name in ("num_envs", "action_repeat"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ConfigError(f"{name} must be a positive integer, got {value!r}")
         if not self.updates_per_step > 0:
             raise ConfigError(f"updates_per_step must be > 0, got {self.updates_per_step}")
         if self.fused_critics not in ("auto", "on", "off"):

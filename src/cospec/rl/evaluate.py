@@ -113,8 +113,11 @@ def _run_episodes(
             shots.append(env.render())
         done = False
         t = 0
+        repeat = agent.config.action_repeat
         while not done:
-            action = agent.act(obs)
+            if t % repeat == 0:  # the policy acts every action_repeat steps and holds its action
+                held = agent.act(obs)
+            action = held
             if noise_rng is not None:
                 if t % noise_hold == 0:  # a new draw every noise_hold steps, held in between
                     jitter = noise_rng.normal(0.0, action_noise, size=np.shape(action))

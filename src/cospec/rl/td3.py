@@ -99,7 +99,9 @@ class Agent:
         self._online = [*self.actor.parameters(), *self.critics.parameters()]
         self._target_params = [*self.actor_target.parameters(), *self.critics_target.parameters()]
 
-        self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim, len(self.signals))
+        self.buffer = ReplayBuffer(
+            cfg.buffer_size, obs_dim, act_dim, len(self.signals), sub_steps=cfg.action_repeat
+        )
         self.rng = np.random.default_rng(self.seed)  # actions, exploration noise, episode seeds
         self.torch_gen = torch.Generator().manual_seed(self.seed)  # minibatches, smoothing noise
         self.total_steps = 0
@@ -370,7 +372,7 @@ class Agent:
         """Adopt a new config for further training; the network shapes must stay the same."""
         config.validate()
         for name in ("hidden_sizes", "activation", "buffer_size", "observe_signals",
-                     "cost_critics"):  # fmt: skip
+                     "cost_critics", "action_repeat"):  # fmt: skip
             if getattr(config, name) != getattr(self.config, name):
                 raise ConfigError(
                     f"{name} differs from the agent's ({getattr(self.config, name)})"
