@@ -56,7 +56,7 @@ def updates_due(total_steps: int, cfg: Any) -> int:
     ue = cfg.update_every
     first = max(-(-cfg.learning_starts // ue), 1)
     rounds = max(0, total_steps // ue - first + 1)
-    rate = cfg.updates_per_step / getattr(cfg, "action_repeat", 1)
+    rate = cfg.updates_per_step / cfg.action_repeat
     return int(math.floor(rounds * ue * rate + 1e-9))
 
 
