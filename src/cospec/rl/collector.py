@@ -277,12 +277,15 @@ class Collector:
             st["loss_n"]["shield_rate"] = st["loss_n"].get("shield_rate", 0) + 1
         repeat = cfg.action_repeat
         results = [held_step(env, actions[i], repeat) for i, env in enumerate(self.envs)]
+        counts = [r[7] for r in results]
+        costs = np.zeros(n, np.float32)
+        if agent.formula is not None:  # one STL evaluation for every new state of every env,
+            states = np.concatenate([np.reshape(r[5], (k, -1)) for r, k in zip(results, counts)])
+            per_state = agent.costs(states)  # then summed over the env steps each action held
+            costs = np.add.reduceat(per_state, np.cumsum([0] + counts[:-1]), dtype=np.float32)
         taken = 0
         for i, (next_obs, reward, terminated, _, _, sig, env_cost, steps) in enumerate(results):
-            c = 0.0
-            if agent.formula is not None:  # summed over the env steps the action was held
-                per_state = agent.costs(sig)
-                c = float(per_state) if repeat == 1 else float(per_state.sum(dtype=np.float32))
+            c = float(costs[i])
             next_obs = np.asarray(next_obs, dtype=np.float32)
             agent.buffer.add(obs[i], actions[i], reward, next_obs, bool(terminated), sig, c)
             ep = self.episodes[i]

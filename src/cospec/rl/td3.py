@@ -108,6 +108,7 @@ class Agent:
         self.n_updates = 0
         self.n_episodes = 0
         self.shielded_last = 0  # actions the shield replaced in the last explore call
+        self._shield_cache: torch.Tensor | None = None  # shield_set's candidates, once drawn
         self.formula = None
         self.recent_episodes: deque[tuple[int, int, int]] = deque(maxlen=cfg.cost_window)
         self.recent_costs: deque[float] = deque(maxlen=cfg.cost_window)
@@ -222,7 +223,7 @@ class Agent:
         """The shield's fixed candidate actions, (shield_candidates, act_dim): the same for every
         state and drawn from the agent's seed alone, so acting draws no random numbers."""
         n = self.config.shield_candidates
-        cached = getattr(self, "_shield_cache", None)
+        cached = self._shield_cache
         if cached is None or len(cached) != n or cached.device != self.device:
             rng = np.random.default_rng([self.seed, 7919])
             draw = rng.uniform(self.act_low, self.act_high, size=(n, self.act_dim))
