@@ -825,6 +825,161 @@ def test_a_shielded_training_logs_its_rate_and_resumes_exactly(tmp_path):
     assert logged and all(0.0 <= r <= 1.0 for r in logged) and max(logged) > 0.0
 
 
+def test_a_shield_penalty_stores_the_proposal_costs_it_and_outlives_a_relabel(tmp_path):
+    f = formula("G(not(v > 0.2))")
+    cfg = tiny(multiplier="pid", cost_limit=1.0, shield_candidates=16, shield_threshold=0.05,
+               shield_penalty=2.0)  # fmt: skip
+    env = Recording(Cheetah(max_steps=130))
+    agent = train(env, f, 400, cfg, seed=4, progress=False)
+    n = len(agent.buffer)
+    extra = agent.buffer.extra[:n]
+    replaced = extra > 0
+    assert set(np.unique(extra).tolist()) == {0.0, 2.0} and replaced[:100].sum() == 0
+    # the stored cost: the signals' cost and the penalty where the shield stepped in
+    np.testing.assert_allclose(agent.buffer.cost[:n], cost(f, agent.buffer.signal[:n]) + extra)
+    # a replaced transition stores the actor's proposal; the others what the env was given
+    acts = np.array(env.actions)  # one env step per transition
+    assert np.abs(agent.buffer.act[:n][replaced] - acts[replaced]).max(axis=1).min() > 0
+    np.testing.assert_array_equal(agent.buffer.act[:n][~replaced], acts[~replaced])
+    np.testing.assert_array_equal(agent.buffer.taken[:n], acts)  # what the signal model learns
+    # a new formula relabels the signals' part and keeps the penalties
+    agent.set_formula("G(not(v > 100))")
+    np.testing.assert_allclose(agent.buffer.cost[:n], extra)
+    with pytest.raises(ConfigError, match="shield_penalty"):
+        agent.apply_config(agent.config.replace(shield_penalty=0.0))
+    # and it resumes exactly
+    whole = train(Cheetah(max_steps=130), f, 400, cfg, seed=4, progress=False)
+    half = train(Cheetah(max_steps=130), f, 200, cfg, seed=4, progress=False)
+    half.save(tmp_path / "agent.pt")
+    resumed = train(Cheetah(max_steps=130), f, 200, agent=Agent.load(tmp_path / "agent.pt"),
+                    progress=False)  # fmt: skip
+    _assert_same_agent(whole, resumed)
+    np.testing.assert_array_equal(whole.buffer.extra[:n], resumed.buffer.extra[:n])
+
+
+def _model_shielded_agent(**changes):
+    """An agent whose shield judges by its (untrained) signal model; the observation's last
+    entry is the signal v."""
+    cfg = tiny(shield_candidates=24, shield_by="signal_model", observe_signals=True,
+               learning_starts=0, start_steps=0, action_repeat=3, cost_critics=2,
+               **changes)  # fmt: skip
+    agent = Agent(5, 2, -np.ones(2), np.ones(2), ("v",), cfg, algo="td3lag", seed=3)
+    agent.set_formula("G(not(v > 0.2))")
+    return agent
+
+
+def test_the_signal_model_shield_keeps_actions_whose_predicted_path_keeps_the_margin():
+    agent = _model_shielded_agent()
+    assert agent.shield_active and agent.signal_model is not None
+    rng = np.random.default_rng(1)
+    obs = rng.normal(scale=0.3, size=(48, 5)).astype(np.float32)
+    obs[:, -1] -= 0.6  # the signal below the bound 0.2, so that the margins come out positive
+    cands = agent.shield_set()
+    with torch.no_grad():
+        raw = agent.actor(torch.as_tensor(obs)).numpy()
+    model = agent.signal_model
+
+    def margins(o, acts, lookahead):  # brute force, one action and one backup at a time
+        out = []
+        for a in acts:
+            with torch.no_grad():
+                nxt, path = model(torch.as_tensor(o)[None], torch.as_tensor(a)[None])
+            least = float(np.min(0.2 - path[0, :, 0].numpy()))  # rho of not(v > 0.2)
+            assert path.shape == (1, 3, 1)  # one predicted signal per held step
+            if lookahead == 2:
+                best = -np.inf
+                for c in cands:
+                    with torch.no_grad():
+                        _, p2 = model(nxt, c[None])
+                    best = max(best, float(np.min(0.2 - p2[0, :, 0].numpy())))
+                least = min(least, best)
+            out.append(least)
+        return np.array(out)
+
+    for lookahead in (1, 2):
+        agent.config = agent.config.replace(shield_lookahead=lookahead)
+        acts0 = np.concatenate([raw[:1], cands.numpy()])
+        # a margin in the middle of the scores, so that every branch of the rule occurs
+        agent.config = agent.config.replace(
+            shield_margin=float(np.median(margins(obs[0], acts0, lookahead)))
+        )
+        out, replaced = agent.shield(torch.as_tensor(obs), raw)
+        kinds = set()
+        for i in range(len(obs)):
+            acts = np.concatenate([raw[i : i + 1], cands.numpy()])
+            m = margins(obs[i], acts, lookahead)
+            qr, _ = _values(agent, obs[i], acts)
+            ok = m >= agent.config.shield_margin - 1e-6
+            if ok[0]:
+                expected, kind = acts[0], "kept"
+            elif ok.any():
+                expected, kind = acts[int(np.argmax(np.where(ok, qr, -np.inf)))], "best allowed"
+            else:
+                expected, kind = acts[int(np.argmax(m))], "safest"
+            kinds.add(kind)
+            np.testing.assert_allclose(out[i], expected, rtol=1e-5, atol=1e-6)
+            assert replaced[i] == (kind != "kept")
+        assert "kept" in kinds and len(kinds) >= 2
+
+
+def test_the_signal_model_needs_signals_in_the_observation_and_stays_what_it_was():
+    with pytest.raises(ConfigError, match="observe_signals"):
+        tiny(shield_candidates=8, shield_by="signal_model")
+    with pytest.raises(ConfigError, match="shield_by"):
+        tiny(shield_by="oracle")
+    with pytest.raises(ConfigError, match="shield_lookahead"):
+        tiny(shield_lookahead=3)
+    with pytest.raises(ConfigError, match="shield_margin"):
+        tiny(shield_margin=-0.1)
+    agent = _model_shielded_agent()
+    with pytest.raises(ConfigError, match="signal model"):
+        agent.apply_config(agent.config.replace(shield_by="cost_critic"))
+    unshielded = agent.config.replace(shield_candidates=0)
+    plain = Agent(5, 2, -np.ones(2), np.ones(2), ("v",), unshielded)
+    assert plain.signal_model is None
+    with pytest.raises(ConfigError, match="signal model"):
+        plain.apply_config(agent.config)
+    # without a formula there is nothing to judge a path by: the shield waits
+    bare = Agent(5, 2, -np.ones(2), np.ones(2), ("v",), agent.config, algo="td3lag")
+    assert not bare.shield_active
+
+
+def test_the_signal_model_learns_where_held_actions_take_the_signals_and_resumes_exactly(
+    tmp_path,
+):
+    band = "G(not(x > 0.6 or x < -0.6))"
+    cfg = tiny(shield_candidates=16, shield_by="signal_model", observe_signals=True,
+               multiplier="pid", cost_limit=1.0, action_repeat=4, learning_starts=200,
+               start_steps=200, shield_margin=0.05, critic_lr=3e-3)  # fmt: skip
+    whole = train("circle", band, 1600, cfg, seed=5, progress=False, out_dir=tmp_path / "w")
+    half = train("circle", band, 800, cfg, seed=5, progress=False)
+    half.save(tmp_path / "agent.pt")
+    resumed = train("circle", band, 800, agent=Agent.load(tmp_path / "agent.pt"),
+                    progress=False)  # fmt: skip
+    _assert_same_agent(whole, resumed)
+    with open(tmp_path / "w" / "metrics.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    losses = [float(r["signal_model_loss"]) for r in rows if r["signal_model_loss"] != ""]
+    assert losses and losses[-1] < losses[0]
+    assert max(float(r["shield_rate"] or 0) for r in rows) > 0.0
+    ev = whole.evaluate(2, seed=3)  # the shield acts in evaluation too, and says how often
+    assert ev.shield_rates.shape == (2,) and 0.0 <= ev.summary()["shield_rate"] <= 1.0
+    whole.config = whole.config.replace(shield_candidates=0)
+    assert "shield_rate" not in whole.evaluate(1, seed=3).summary()
+    whole.config = cfg
+    # on the transitions it learnt from (350 of them), the model's paths are much closer than
+    # "the point stays where it is"
+    n = len(whole.buffer)
+    obs = torch.as_tensor(whole.buffer.obs[:n])
+    with torch.no_grad():
+        _, path = whole.signal_model(obs, torch.as_tensor(whole.buffer.act[:n]))
+    held = whole.buffer.signal[:n]  # (n, 4, 2): x, y after each held step
+    assert path.shape == held.shape
+    err_model = np.abs(path.numpy() - held).mean()
+    err_still = np.abs(obs[:, None, -2:].numpy() - held).mean()
+    assert err_model < 0.5 * err_still
+
+
 class Recording(gym.Wrapper):
     """The real env, remembering the actions it was stepped with."""
 

@@ -13,10 +13,16 @@ class ReplayBuffer:
     """Fixed-capacity ring buffer of (obs, act, reward, next_obs, terminal, signal, cost)."""
 
     FIELDS = ("obs", "act", "rew", "next_obs", "done", "signal", "cost")
-    # with sub_steps > 1 also "sub", the env steps of each transition
+    # with sub_steps > 1 also "sub", the env steps of each transition; with extra_cost "extra"
 
     def __init__(
-        self, capacity: int, obs_dim: int, act_dim: int, signal_dim: int, sub_steps: int = 1
+        self,
+        capacity: int,
+        obs_dim: int,
+        act_dim: int,
+        signal_dim: int,
+        sub_steps: int = 1,
+        extra_cost: bool = False,
     ) -> None:
         self.capacity = int(capacity)
         # env steps per transition (an action held for several steps): each transition keeps
@@ -31,6 +37,11 @@ class ReplayBuffer:
         self.signal = np.zeros(shape, dtype=np.float64)  # signal(s) after the step(s)
         self.sub = np.ones(capacity if self.sub_steps > 1 else 0, dtype=np.int16)
         self.cost = np.zeros(capacity, dtype=np.float32)
+        # with extra_cost, the part of each cost that does not come from the signals (the
+        # shield's intervention penalty): a relabelling keeps it
+        self.extra = np.zeros(capacity if extra_cost else 0, dtype=np.float32)
+        # and the action the env was given where "act" holds another (the shield's proposal)
+        self.taken = np.zeros((capacity if extra_cost else 0, act_dim), dtype=np.float32)
         self.pos = 0  # next slot to write
         self.size = 0  # filled slots
         self.added = 0  # transitions ever added
@@ -42,6 +53,8 @@ class ReplayBuffer:
             name: torch.from_numpy(getattr(self, name))
             for name in ("obs", "act", "rew", "next_obs", "done", "cost")
         }
+        self._signal_t = torch.from_numpy(self.signal)
+        self._taken_t = torch.from_numpy(self.taken)
 
     def __len__(self) -> int:
         return self.size
@@ -55,8 +68,12 @@ class ReplayBuffer:
         terminated: bool,
         signal: np.ndarray,
         cost: float,
+        extra: float = 0.0,
+        taken: np.ndarray | None = None,
     ) -> int:
-        """Store one transition; returns the slot it went to."""
+        """Store one transition; returns the slot it went to. `cost` includes `extra`, the part
+        not from the signals, and `taken` is the action the env was given (None: `act`); a
+        buffer keeps both only with extra_cost."""
         i = self.pos
         self.obs[i] = obs
         self.act[i] = act
@@ -72,15 +89,27 @@ class ReplayBuffer:
             self.signal[i, k:] = signal[-1]
             self.sub[i] = k
         self.cost[i] = cost
+        if len(self.extra):
+            self.extra[i] = extra
+            self.taken[i] = act if taken is None else taken
         self.pos = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
         self.added += 1
         return i
 
-    def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
-        """A uniform random minibatch of torch tensors (obs, act, rew, next_obs, done, cost)."""
+    def sample(
+        self, batch_size: int, generator: torch.Generator, signals: bool = False
+    ) -> dict[str, torch.Tensor]:
+        """A uniform random minibatch of torch tensors (obs, act, rew, next_obs, done, cost);
+        with `signals` also "signal", the signals after each env step, ``(batch, steps, d)``
+        float32, and "taken", the actions the env was given (the same draw either way)."""
         idx = torch.randint(0, self.size, (batch_size,), generator=generator)
-        return {name: t.index_select(0, idx) for name, t in self._t.items()}
+        out = {name: t.index_select(0, idx) for name, t in self._t.items()}
+        if signals:
+            sig = self._signal_t.index_select(0, idx).float()
+            out["signal"] = sig.reshape(batch_size, self.sub_steps, -1)
+            out["taken"] = self._taken_t.index_select(0, idx) if len(self.taken) else out["act"]
+        return out
 
     def signal_costs(
         self, cost_of: Callable[[np.ndarray], np.ndarray], slots: np.ndarray | None = None
@@ -101,6 +130,8 @@ class ReplayBuffer:
         """
         n = self.size
         new = self.signal_costs(cost_of)
+        if len(self.extra):
+            new = new + self.extra[:n]
         changed = int(np.count_nonzero(new != self.cost[:n]))
         self.cost[:n] = new
         return changed
@@ -130,7 +161,11 @@ class ReplayBuffer:
     @property
     def fields(self) -> tuple[str, ...]:
         """The stored arrays of this buffer."""
-        return self.FIELDS + (("sub",) if self.sub_steps > 1 else ())
+        return (
+            self.FIELDS
+            + (("sub",) if self.sub_steps > 1 else ())
+            + (("extra", "taken") if len(self.extra) else ())
+        )
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Inverse of state_dict (capacity must match)."""

@@ -283,11 +283,17 @@ class Collector:
             states = np.concatenate([np.reshape(r[5], (k, -1)) for r, k in zip(results, counts)])
             per_state = agent.costs(states)  # then summed over the env steps each action held
             costs = np.add.reduceat(per_state, np.cumsum([0] + counts[:-1]), dtype=np.float32)
+        # with shield_penalty the agent learns the shielded env: its proposal is the action
+        # stored, and a replaced one costs the penalty on top
+        penalty = cfg.shield_penalty if agent.replaced_last is not None else 0.0
+        stored = agent.proposed_last if penalty > 0 else actions
         taken = 0
         for i, (next_obs, reward, terminated, _, _, sig, env_cost, steps) in enumerate(results):
-            c = float(costs[i])
+            extra = penalty * float(agent.replaced_last[i]) if penalty > 0 else 0.0
+            c = float(costs[i]) + extra
             next_obs = np.asarray(next_obs, dtype=np.float32)
-            agent.buffer.add(obs[i], actions[i], reward, next_obs, bool(terminated), sig, c)
+            agent.buffer.add(obs[i], stored[i], reward, next_obs, bool(terminated), sig, c,
+                             extra, actions[i])  # fmt: skip
             ep = self.episodes[i]
             ep["actions"].append(actions[i])
             ep["length"] += 1

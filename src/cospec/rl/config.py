@@ -12,6 +12,7 @@ from cospec.errors import ConfigError
 ALGOS = ("td3", "td3lag")
 COST_SHAPES = ("indicator", "hinge", "depth")
 MULTIPLIERS = ("lagrange", "pid")
+SHIELDS = ("cost_critic", "signal_model")
 ACTIVATIONS = ("relu", "tanh", "elu")
 
 
@@ -85,6 +86,20 @@ class TD3Config:
     #   Q_c is below it, or by the one of lowest Q_c when none is. It acts wherever the agent
     #   acts (training, checks, rollouts); 0: off, the paper's TD3-Lagrangian
     shield_threshold: float = 1.0  # Q_c (discounted training cost to come) the shield allows
+    shield_by: str = "cost_critic"  # what the shield judges an action by: cost_critic (its Q_c
+    #   against shield_threshold) | signal_model (a learned model of the signals, rl/signal_model.py:
+    #   the formula's least robustness along the predicted path against shield_margin; needs
+    #   observe_signals)
+    shield_margin: float = 0.1  # signal_model: the least robustness (signal units) an action's
+    #   predicted path must keep to pass
+    shield_pick: str = "reward"  # the replacement among the actions that pass: reward (highest
+    #   Q_r) | nearest (closest to the proposal: the least intervention)
+    shield_penalty: float = 0.0  # >0: the shield is part of the environment the agent learns:
+    #   a transition stores the actor's proposal (not the action that replaced it) and this
+    #   training cost on top of its own where the shield replaced it, so that the cost critic
+    #   learns at once which proposals the shield rejects (labels and reported costs unchanged)
+    shield_lookahead: int = 2  # signal_model: decisions predicted, 1 (the action held) or 2 (then
+    #   the best of the candidates held)
     extra: dict[str, Any] = field(default_factory=dict)  # free notes kept with the config
 
     def __post_init__(self) -> None:
@@ -119,6 +134,17 @@ class TD3Config:
             )
         if self.cost_shape not in COST_SHAPES:
             raise ConfigError(f"cost_shape must be one of {COST_SHAPES}, got {self.cost_shape!r}")
+        if self.shield_by not in SHIELDS:
+            raise ConfigError(f"shield_by must be one of {SHIELDS}, got {self.shield_by!r}")
+        if self.shield_by == "signal_model" and self.observe_signals is not True:
+            raise ConfigError(
+                "shield_by signal_model predicts the signals from the observation: it needs "
+                "observe_signals=true"
+            )
+        if self.shield_pick not in ("reward", "nearest"):
+            raise ConfigError(f"shield_pick must be reward or nearest, got {self.shield_pick!r}")
+        if self.shield_lookahead not in (1, 2) or isinstance(self.shield_lookahead, bool):
+            raise ConfigError(f"shield_lookahead must be 1 or 2, got {self.shield_lookahead!r}")
         if self.multiplier not in MULTIPLIERS:
             raise ConfigError(f"multiplier must be one of {MULTIPLIERS}, got {self.multiplier!r}")
         if self.cost_shape in ("hinge", "depth") and not self.cost_margin > 0:
@@ -162,6 +188,8 @@ class TD3Config:
             "actor_preact_l2",
             "shield_threshold",
             "shield_candidates",
+            "shield_margin",
+            "shield_penalty",
         )
         for name in nonneg:
             if not getattr(self, name) >= 0:

@@ -29,6 +29,8 @@ class EvalResult:
     env_costs: np.ndarray  # (n,) the environment's own cost summed over the episode
     seeds: list[int] = field(default_factory=list)  # reset seed of each episode
     frames: list[np.ndarray] | None = None  # per episode uint8 (k, H, W, 3) when rendering
+    # per episode, the share of the policy's decisions its shield replaced (None: no shield)
+    shield_rates: np.ndarray | None = None
 
     def summary(self) -> dict[str, float]:
         """Means over episodes (for logs and reports)."""
@@ -40,6 +42,8 @@ class EvalResult:
         for name, c in self.costs.items():
             out[f"cost_{name}"] = float(np.mean(c))
             out[f"violating_fraction_{name}"] = float(np.mean(c > 0))
+        if self.shield_rates is not None:
+            out["shield_rate"] = float(np.mean(self.shield_rates))
         return out
 
 
@@ -103,6 +107,7 @@ def _run_episodes(
     low, high = np.asarray(agent.act_low), np.asarray(agent.act_high)
     span = high - low
     signals_per_ep, returns, lengths, env_costs, frames, seeds = [], [], [], [], [], []
+    shield_rates = []
     for i in range(n_episodes):
         ep_seed = base + i
         obs, info = env.reset(seed=ep_seed)
@@ -112,11 +117,13 @@ def _run_episodes(
         if render_every:
             shots.append(env.render())
         done = False
-        t = 0
+        t = decisions = replaced = 0
         repeat = agent.config.action_repeat
         while not done:
             if t % repeat == 0:  # the policy acts every action_repeat steps and holds its action
                 held = agent.act(obs)
+                decisions += 1
+                replaced += agent.shielded_last if agent.shield_active else 0
             action = held
             if noise_rng is not None:
                 if t % noise_hold == 0:  # a new draw every noise_hold steps, held in between
@@ -135,9 +142,11 @@ def _run_episodes(
         lengths.append(t)
         env_costs.append(ecost)
         seeds.append(ep_seed)
+        shield_rates.append(replaced / max(decisions, 1))
         if render_every:
             frames.append(np.stack([np.asarray(f, dtype=np.uint8) for f in shots]))
-    return signals_per_ep, returns, lengths, env_costs, frames, seeds
+    rates = np.array(shield_rates) if agent.shield_active else None
+    return signals_per_ep, returns, lengths, env_costs, frames, seeds, rates
 
 
 def evaluate(
@@ -182,7 +191,7 @@ def evaluate(
     finally:
         if made:
             env.close()
-    signals_per_ep, returns, lengths, env_costs, frames, seeds = episodes
+    signals_per_ep, returns, lengths, env_costs, frames, seeds, shield_rates = episodes
     longest = max(len(s) for s in signals_per_ep)
     traces = np.stack(
         [np.concatenate([s, np.repeat(s[-1:], longest - len(s), axis=0)]) for s in signals_per_ep]
@@ -216,4 +225,5 @@ def evaluate(
         env_costs=np.array(env_costs),
         seeds=seeds,
         frames=frames if render_every else None,
+        shield_rates=shield_rates,
     )

@@ -26,6 +26,7 @@ COLUMNS = (
     "actor_saturation",
     "cost_grad_ratio",
     "shield_rate",
+    "signal_model_loss",
     "steps_per_s",
     "wall_s",
 )

@@ -19,6 +19,7 @@ from cospec.rl.critics import make_critics
 from cospec.rl.device import resolve_device
 from cospec.rl.multiplier import Multiplier, make_multiplier
 from cospec.rl.networks import Actor, Critic
+from cospec.rl.signal_model import SignalModel, lookahead_margin
 
 FORMAT = "cospec.rl.agent/2"  # 2: live episodes and epoch statistics under "collector"
 # checkpoint names of the critics: reward critics, then the cost critic(s) of TD3-Lagrangian
@@ -96,18 +97,31 @@ class Agent:
         self.actor_opt = _adam(list(self.actor.parameters()), cfg.actor_lr)
         self.critic_opt = _adam(list(self.critics.parameters()), cfg.critic_lr)
         self.lagrange: Multiplier | None = make_multiplier(cfg) if self.lagrangian else None
+        # the shield's model of the signals (shield_by signal_model), trained beside the critics
+        self.signal_model: SignalModel | None = None
+        self.model_opt: torch.optim.Adam | None = None
+        if self.lagrangian and _wants_signal_model(cfg):
+            self.signal_model = SignalModel(
+                obs_dim, act_dim, len(self.signals), cfg.action_repeat, cfg.hidden_sizes,
+                cfg.activation,
+            ).to(self.device)  # fmt: skip
+            self.model_opt = _adam(list(self.signal_model.parameters()), cfg.critic_lr)
         self._online = [*self.actor.parameters(), *self.critics.parameters()]
         self._target_params = [*self.actor_target.parameters(), *self.critics_target.parameters()]
 
         self.buffer = ReplayBuffer(
-            cfg.buffer_size, obs_dim, act_dim, len(self.signals), sub_steps=cfg.action_repeat
-        )
+            cfg.buffer_size, obs_dim, act_dim, len(self.signals), sub_steps=cfg.action_repeat,
+            extra_cost=cfg.shield_penalty > 0,
+        )  # fmt: skip
         self.rng = np.random.default_rng(self.seed)  # actions, exploration noise, episode seeds
         self.torch_gen = torch.Generator().manual_seed(self.seed)  # minibatches, smoothing noise
         self.total_steps = 0
         self.n_updates = 0
         self.n_episodes = 0
         self.shielded_last = 0  # actions the shield replaced in the last explore call
+        # the last act call's actions before the shield, and which rows it replaced
+        self.proposed_last: np.ndarray | None = None
+        self.replaced_last: np.ndarray | None = None
         self._shield_cache: torch.Tensor | None = None  # shield_set's candidates, once drawn
         self.formula = None
         self.recent_episodes: deque[tuple[int, int, int]] = deque(maxlen=cfg.cost_window)
@@ -194,7 +208,9 @@ class Agent:
             action = np.clip(action + noise * self._act_scale, self.act_low, self.act_high)
         action = action.astype(np.float32)
         if self.shield_active:
+            self.proposed_last = action
             action, replaced = self.shield(obs_t, action)
+            self.replaced_last = replaced
             self.shielded_last = int(replaced.sum())
         return action
 
@@ -202,6 +218,7 @@ class Agent:
         """Training-time action(s) for one observation or a batch (one row per env): uniform
         before config.start_steps, else the noisy actor."""
         self.shielded_last = 0
+        self.proposed_last = self.replaced_last = None
         if self.total_steps < self.config.start_steps:
             size = (len(obs), self.act_dim) if np.ndim(obs) == 2 else (self.act_dim,)
             return self.rng.uniform(self.act_low, self.act_high, size=size).astype(np.float32)
@@ -217,6 +234,7 @@ class Agent:
             self.lagrangian
             and cfg.shield_candidates > 0
             and self.total_steps >= max(cfg.lambda_warmup_steps, cfg.learning_starts)
+            and (self.signal_model is None or self.formula is not None)
         )
 
     def shield_set(self) -> torch.Tensor:
@@ -233,27 +251,40 @@ class Agent:
 
     def shield(self, obs: torch.Tensor, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The shield's action(s) for proposed ``action`` at ``obs`` and a bool mask of the rows
-        it replaced. A proposal whose Q_c (the larger of two cost critics) is at most
-        config.shield_threshold stands; otherwise, among the proposal and the candidate set,
-        the one of highest Q_r (min of the reward critics) below the threshold, or if none is
-        below it the one of lowest Q_c."""
+        it replaced. Each action has a risk: with shield_by cost_critic its Q_c (the larger of
+        the cost critics) against the limit config.shield_threshold, with signal_model minus
+        its look-ahead margin (cospec.rl.signal_model.lookahead_margin) against minus
+        config.shield_margin. A proposal within the limit stands; otherwise, among the proposal
+        and the candidate set, the one of highest Q_r (min of the reward critics) within it
+        (with shield_pick nearest: the one nearest the proposal), or if none is within it the
+        one of lowest risk."""
+        cfg = self.config
         single = action.ndim == 1
         prop = torch.as_tensor(action.reshape(-1, self.act_dim), device=self.device)
         obs_b = obs.reshape(len(prop), self.obs_dim)
         cands = self.shield_set()
         b, k = len(prop), len(cands) + 1
         acts = torch.cat([prop.unsqueeze(1), cands.expand(b, -1, -1)], dim=1)  # (b, k, act)
+        model = self.signal_model
         with torch.no_grad():
             qs = self.critics.some(
                 obs_b.unsqueeze(1).expand(b, k, self.obs_dim).reshape(b * k, self.obs_dim),
                 acts.reshape(b * k, self.act_dim),
-                (0, 1) + tuple(range(2, 2 + self.config.cost_critics)),
+                (0, 1) + (tuple(range(2, 2 + cfg.cost_critics)) if model is None else ()),
             )
             qr = torch.min(qs[0], qs[1]).view(b, k)
-            qc = _cautious(qs, 2).view(b, k)
-            ok = qc <= self.config.shield_threshold
+            if model is None:
+                risk, limit = _cautious(qs, 2).view(b, k), cfg.shield_threshold
+            else:
+                margin = lookahead_margin(
+                    model, self.formula, obs_b, acts, cands, cfg.shield_lookahead
+                )
+                risk, limit = -margin, -cfg.shield_margin
+            if cfg.shield_pick == "nearest":  # the least change to the proposal
+                qr = -(acts - prop.unsqueeze(1)).square().sum(dim=2)
+            ok = risk <= limit
             best_ok = torch.where(ok, qr, torch.full_like(qr, -torch.inf)).argmax(dim=1)
-            pick = torch.where(ok.any(dim=1), best_ok, qc.argmin(dim=1))
+            pick = torch.where(ok.any(dim=1), best_ok, risk.argmin(dim=1))
             pick = torch.where(ok[:, 0], torch.zeros_like(pick), pick)
             out = acts[torch.arange(b, device=self.device), pick].cpu().numpy()
             replaced = (pick != 0).cpu().numpy()
@@ -264,7 +295,8 @@ class Agent:
         """One TD3(-Lagrangian) gradient step from a replay minibatch; returns its losses."""
         cfg = self.config
         dev = self.device
-        b = self.buffer.sample(cfg.batch_size, self.torch_gen)
+        model = self.signal_model
+        b = self.buffer.sample(cfg.batch_size, self.torch_gen, signals=model is not None)
         # the minibatch and the smoothing noise come from the CPU generator on every device, so
         # that a run draws the same samples wherever it runs
         noise = torch.randn(b["act"].shape, generator=self.torch_gen)
@@ -297,6 +329,12 @@ class Agent:
         self._clip_critics()
         self.critic_opt.step()
         losses = [critic_loss] + ([cost_loss] if lagrangian else [])
+        model_loss = None
+        if model is not None:  # the shield's model of the signals, on the same minibatch
+            model_loss = model.loss(obs, b["taken"], next_obs, b["signal"])
+            self.model_opt.zero_grad(set_to_none=True)
+            model_loss.backward()
+            self.model_opt.step()
         actor_loss = ratio = None
         self.n_updates += 1
         if self.n_updates % cfg.policy_delay == 0:
@@ -335,10 +373,13 @@ class Agent:
             losses.append((pre.detach().abs() > 3.0).float().mean())
             if ratio is not None:
                 losses.append(ratio.detach())
+        if model_loss is not None:
+            losses.append(model_loss)
         values = torch.stack([x.detach() for x in losses]).cpu().tolist()  # one device sync
         names = ["critic_loss"] + (["cost_critic_loss"] if lagrangian else [])
         names += ["actor_loss", "actor_saturation"] if actor_loss is not None else []
         names += ["cost_grad_ratio"] if ratio is not None else []
+        names += ["signal_model_loss"] if model_loss is not None else []
         out = dict(zip(names, values))
         for name, value in out.items():
             if not np.isfinite(value):
@@ -379,6 +420,16 @@ class Agent:
                     f"{name} differs from the agent's ({getattr(self.config, name)})"
                     f"; a trained agent cannot change it"
                 )
+        if (config.shield_penalty > 0) != (self.config.shield_penalty > 0):
+            raise ConfigError(
+                "shield_penalty: a trained agent cannot switch the shield's penalty on or off "
+                "(its buffer keeps the penalties apart only when it is on from the start)"
+            )
+        if self.lagrangian and _wants_signal_model(config) != (self.signal_model is not None):
+            raise ConfigError(
+                "shield_candidates/shield_by: the shield's signal model is trained from an "
+                "agent's first step; a trained agent cannot gain or lose it"
+            )
         for group in self.actor_opt.param_groups:
             group["lr"] = config.actor_lr
         for group in self.critic_opt.param_groups:
@@ -437,6 +488,9 @@ class Agent:
             "actor_opt": self.actor_opt.state_dict(),
             "critic_opt": self.critics.plain_optimizer_state(self.critic_opt.state_dict()),
         }
+        if self.signal_model is not None:
+            nets["signal_model"] = self.signal_model.state_dict()
+            opts["signal_model_opt"] = self.model_opt.state_dict()
         return {
             "format": FORMAT,
             "algo": self.algo,
@@ -498,6 +552,9 @@ class Agent:
         agent.actor_opt.load_state_dict(state["optimizers"]["actor_opt"])
         critic_opt = agent.critics.own_optimizer_state(state["optimizers"]["critic_opt"])
         agent.critic_opt.load_state_dict(critic_opt)
+        if agent.signal_model is not None:
+            agent.signal_model.load_state_dict(nets["signal_model"])
+            agent.model_opt.load_state_dict(state["optimizers"]["signal_model_opt"])
         if agent.lagrange is not None:
             agent.lagrange.load_state_dict(state["lagrange"])
         c = state["counters"]
@@ -535,6 +592,10 @@ class Agent:
         from cospec.rl.checkpoint import load_state
 
         return cls.from_state_dict(load_state(path), device=device)
+
+
+def _wants_signal_model(cfg: TD3Config) -> bool:
+    return cfg.shield_candidates > 0 and cfg.shield_by == "signal_model"
 
 
 def _cautious(values, first: int) -> torch.Tensor:
