@@ -896,8 +896,8 @@ def test_the_signal_model_shield_keeps_actions_whose_predicted_path_keeps_the_ma
             out.append(least)
         return np.array(out)
 
-    for lookahead in (1, 2):
-        agent.config = agent.config.replace(shield_lookahead=lookahead)
+    for lookahead, pick in ((1, "reward"), (2, "reward"), (2, "nearest")):
+        agent.config = agent.config.replace(shield_lookahead=lookahead, shield_pick=pick)
         acts0 = np.concatenate([raw[:1], cands.numpy()])
         # a margin in the middle of the scores, so that every branch of the rule occurs
         agent.config = agent.config.replace(
@@ -913,7 +913,9 @@ def test_the_signal_model_shield_keeps_actions_whose_predicted_path_keeps_the_ma
             if ok[0]:
                 expected, kind = acts[0], "kept"
             elif ok.any():
-                expected, kind = acts[int(np.argmax(np.where(ok, qr, -np.inf)))], "best allowed"
+                prefer = qr if pick == "reward" else -np.square(acts - acts[0]).sum(axis=1)
+                best = int(np.argmax(np.where(ok, prefer, -np.inf)))
+                expected, kind = acts[best], "best allowed"
             else:
                 expected, kind = acts[int(np.argmax(m))], "safest"
             kinds.add(kind)

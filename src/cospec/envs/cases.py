@@ -84,7 +84,32 @@ _CIRCLE_COST = {
     "cost_critics": 2,
     "cost_floor": True,
 }
-_GOAL_COST = {"cost_margin": 0.1, "cost_limit": 5.0, "pid_integral_clip": 5.0}  # metres; of 1000
+_GOAL_COST = {
+    "cost_margin": 0.1,  # metres
+    "cost_limit": 5.0,  # steps of 1000
+    "pid_integral_clip": 5.0,
+    # one action moves the point's next position by 2 mm, while its stopping distance is
+    # 0.2-0.3 m: each action is held for 8 env steps, so that a decision has reach, and the
+    # cost critic looks about 20 decisions ahead (docs/rl.md, eleventh and twelfth sessions)
+    "action_repeat": 8,
+    "cost_gamma": 0.95,
+    # a held action's cost is the sum over its 8 steps: lambda on an eighth of the circle's scale
+    "lambda_max": 0.06,
+    "pid_kp": 0.0003,
+    "pid_ki": 5e-6,
+    "lambda_warmup_steps": 30_000,
+    "cost_critics": 2,
+    "cost_floor": True,
+    "observe_signals": True,
+    # no lambda both keeps the task and steers the point around the hazards (0.25 and above:
+    # it parks or leaves the arena); a shield on a learned model of x and y keeps it out of
+    # the learned hazards instead: 0 violating steps at 300k where the same training without
+    # it had 154 per episode (docs/rl.md, twelfth session)
+    "shield_candidates": 64,
+    "shield_by": "signal_model",
+    "shield_margin": 0.1,
+    "shield_lookahead": 2,
+}
 
 
 def _cpu_presets(

@@ -272,7 +272,7 @@ class Agent:
                 acts.reshape(b * k, self.act_dim),
                 (0, 1) + (tuple(range(2, 2 + cfg.cost_critics)) if model is None else ()),
             )
-            qr = torch.min(qs[0], qs[1]).view(b, k)
+            prefer = torch.min(qs[0], qs[1]).view(b, k)  # Q_r
             if model is None:
                 risk, limit = _cautious(qs, 2).view(b, k), cfg.shield_threshold
             else:
@@ -281,9 +281,9 @@ class Agent:
                 )
                 risk, limit = -margin, -cfg.shield_margin
             if cfg.shield_pick == "nearest":  # the least change to the proposal
-                qr = -(acts - prop.unsqueeze(1)).square().sum(dim=2)
+                prefer = -(acts - prop.unsqueeze(1)).square().sum(dim=2)
             ok = risk <= limit
-            best_ok = torch.where(ok, qr, torch.full_like(qr, -torch.inf)).argmax(dim=1)
+            best_ok = torch.where(ok, prefer, torch.full_like(prefer, -torch.inf)).argmax(dim=1)
             pick = torch.where(ok.any(dim=1), best_ok, risk.argmin(dim=1))
             pick = torch.where(ok[:, 0], torch.zeros_like(pick), pick)
             out = acts[torch.arange(b, device=self.device), pick].cpu().numpy()
