@@ -968,6 +968,15 @@ def test_the_signal_model_learns_where_held_actions_take_the_signals_and_resumes
     assert ev.shield_rates.shape == (2,) and 0.0 <= ev.summary()["shield_rate"] <= 1.0
     whole.config = whole.config.replace(shield_candidates=0)
     assert "shield_rate" not in whole.evaluate(1, seed=3).summary()
+    # shield_training false: exploring actions pass unshielded, deterministic ones do not
+    whole.config = cfg.replace(shield_training=False, shield_margin=10.0)  # nothing passes
+    obs = whole.buffer.obs[:1]
+    assert whole.shield_active
+    with torch.no_grad():
+        raw = whole.actor(torch.as_tensor(obs)).numpy()
+    assert not np.array_equal(whole.act(obs), raw) and whole.replaced_last.all()
+    whole.explore(obs)
+    assert whole.replaced_last is None and whole.shielded_last == 0
     whole.config = cfg
     # on the transitions it learnt from (350 of them), the model's paths are much closer than
     # "the point stays where it is"

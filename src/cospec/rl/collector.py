@@ -269,7 +269,7 @@ class Collector:
         n = len(self.envs)
         obs = self.obs.copy()
         actions = agent.explore(obs)
-        if agent.shield_active:  # the share of actions the shield replaced, as an epoch mean
+        if agent.replaced_last is not None:  # the share the shield replaced, as an epoch mean
             st = self._stats()
             st["loss_sum"]["shield_rate"] = st["loss_sum"].get("shield_rate", 0.0) + (
                 agent.shielded_last / n

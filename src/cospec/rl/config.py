@@ -98,6 +98,9 @@ class TD3Config:
     #   a transition stores the actor's proposal (not the action that replaced it) and this
     #   training cost on top of its own where the shield replaced it, so that the cost critic
     #   learns at once which proposals the shield rejects (labels and reported costs unchanged)
+    shield_training: bool = True  # the shield also acts on training's exploring actions;
+    #   false: only on the deterministic policy (the selection checks, evaluation, the rollouts
+    #   a person labels), so that the actor learns from its own actions
     shield_lookahead: int = 2  # signal_model: decisions predicted, 1 (the action held) or 2 (then
     #   the best of the candidates held)
     extra: dict[str, Any] = field(default_factory=dict)  # free notes kept with the config
@@ -203,7 +206,8 @@ class TD3Config:
             raise ConfigError(
                 f"pid_integral_clip must be > 0 or None, got {self.pid_integral_clip}"
             )
-        for name in ("observe_signals", "actor_uses_min_q", "cost_floor", "cost_grad_balance"):
+        for name in ("observe_signals", "actor_uses_min_q", "cost_floor", "cost_grad_balance",
+                     "shield_training"):  # fmt: skip
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.lambda_max is not None and self.lambda_max < self.lambda_init:

@@ -199,7 +199,8 @@ class Agent:
     # ------------------------------------------------------------------ acting
     def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
         """Action for one observation (or a batch); deterministic=False adds exploration noise.
-        With config.shield_candidates the shield has the last word (see shield)."""
+        With config.shield_candidates the shield has the last word (see shield); with
+        shield_training false only on deterministic actions."""
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32)).to(self.device)
         with torch.no_grad():
             action = self.actor(obs_t).cpu().numpy()
@@ -207,7 +208,7 @@ class Agent:
             noise = self.rng.normal(0.0, self.config.exploration_noise, size=action.shape)
             action = np.clip(action + noise * self._act_scale, self.act_low, self.act_high)
         action = action.astype(np.float32)
-        if self.shield_active:
+        if self.shield_active and (deterministic or self.config.shield_training):
             self.proposed_last = action
             action, replaced = self.shield(obs_t, action)
             self.replaced_last = replaced
