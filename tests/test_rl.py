@@ -933,6 +933,8 @@ def test_the_signal_model_needs_signals_in_the_observation_and_stays_what_it_was
         tiny(shield_lookahead=3)
     with pytest.raises(ConfigError, match="shield_margin"):
         tiny(shield_margin=-0.1)
+    with pytest.raises(ConfigError, match="shield_penalty needs shield_training"):
+        tiny(shield_penalty=1.0, shield_training=False)
     agent = _model_shielded_agent()
     with pytest.raises(ConfigError, match="signal model"):
         agent.apply_config(agent.config.replace(shield_by="cost_critic"))

@@ -14,6 +14,7 @@ class ReplayBuffer:
 
     FIELDS = ("obs", "act", "rew", "next_obs", "done", "signal", "cost")
     # with sub_steps > 1 also "sub", the env steps of each transition; with extra_cost "extra"
+    # (each cost's part not from the signals) and "taken" (the action the env was given)
 
     def __init__(
         self,

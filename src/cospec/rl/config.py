@@ -144,6 +144,11 @@ class TD3Config:
                 "shield_by signal_model predicts the signals from the observation: it needs "
                 "observe_signals=true"
             )
+        if self.shield_penalty > 0 and not self.shield_training:
+            raise ConfigError(
+                "shield_penalty needs shield_training=true: it is a cost of the training's "
+                "shielded actions"
+            )
         if self.shield_pick not in ("reward", "nearest"):
             raise ConfigError(f"shield_pick must be reward or nearest, got {self.shield_pick!r}")
         if self.shield_lookahead not in (1, 2) or isinstance(self.shield_lookahead, bool):
