@@ -56,7 +56,6 @@ def main(argv: list[str] | None = None) -> int:
 
     from cospec.rl import Agent
     from cospec.rl.signal_model import SignalModel
-    from cospec.rl.td3 import _adam
 
     torch.set_num_threads(1)
     agent = Agent.load(args.checkpoint)
@@ -77,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     if cache.is_file():
         model.load_state_dict(torch.load(cache))
     else:
-        opt = _adam(list(model.parameters()), cfg.critic_lr)
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.critic_lr)
         gen = torch.Generator().manual_seed(0)
         t = time.time()
         for i in range(args.updates):
