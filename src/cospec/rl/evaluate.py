@@ -123,7 +123,7 @@ def _run_episodes(
             if t % repeat == 0:  # the policy acts every action_repeat steps and holds its action
                 held = agent.act(obs)
                 decisions += 1
-                replaced += agent.shielded_last if agent.shield_active else 0
+                replaced += agent.shielded_last
             action = held
             if noise_rng is not None:
                 if t % noise_hold == 0:  # a new draw every noise_hold steps, held in between

@@ -62,7 +62,8 @@ class SignalModel(nn.Module):
         target = torch.cat([next_obs - obs, (path - here).flatten(1)], dim=1)
         with torch.no_grad():
             spread = target.std(dim=0).clamp_min(1e-4)
-            rate = 1.0 if int(self.batches) == 0 else 0.01
+            # the first batch sets the spread; a tensor rate, so that no device sync is needed
+            rate = torch.where(self.batches == 0, 1.0, 0.01).to(spread.dtype)
             self.spread.lerp_(spread, rate)
             self.batches += 1
         pred = self.net(torch.cat([obs, act], dim=-1))

@@ -118,8 +118,8 @@ class Agent:
         self.total_steps = 0
         self.n_updates = 0
         self.n_episodes = 0
-        self.shielded_last = 0  # actions the shield replaced in the last explore call
-        # the last act call's actions before the shield, and which rows it replaced
+        # the last act call's actions before the shield, and which rows it replaced (None: the
+        # shield did not act)
         self.proposed_last: np.ndarray | None = None
         self.replaced_last: np.ndarray | None = None
         self._shield_cache: torch.Tensor | None = None  # shield_set's candidates, once drawn
@@ -208,17 +208,20 @@ class Agent:
             noise = self.rng.normal(0.0, self.config.exploration_noise, size=action.shape)
             action = np.clip(action + noise * self._act_scale, self.act_low, self.act_high)
         action = action.astype(np.float32)
+        self.proposed_last = self.replaced_last = None
         if self.shield_active and (deterministic or self.config.shield_training):
             self.proposed_last = action
-            action, replaced = self.shield(obs_t, action)
-            self.replaced_last = replaced
-            self.shielded_last = int(replaced.sum())
+            action, self.replaced_last = self.shield(obs_t, action)
         return action
+
+    @property
+    def shielded_last(self) -> int:
+        """Actions the shield replaced in the last act call (0 where it did not act)."""
+        return 0 if self.replaced_last is None else int(self.replaced_last.sum())
 
     def explore(self, obs: np.ndarray) -> np.ndarray:
         """Training-time action(s) for one observation or a batch (one row per env): uniform
         before config.start_steps, else the noisy actor."""
-        self.shielded_last = 0
         self.proposed_last = self.replaced_last = None
         if self.total_steps < self.config.start_steps:
             size = (len(obs), self.act_dim) if np.ndim(obs) == 2 else (self.act_dim,)
@@ -267,21 +270,27 @@ class Agent:
         b, k = len(prop), len(cands) + 1
         acts = torch.cat([prop.unsqueeze(1), cands.expand(b, -1, -1)], dim=1)  # (b, k, act)
         model = self.signal_model
+        # the critics asked: Q_r to pick by (shield_pick reward), Q_c as the risk (no model)
+        which = ((0, 1) if cfg.shield_pick == "reward" else ()) + (
+            tuple(range(2, 2 + cfg.cost_critics)) if model is None else ()
+        )
         with torch.no_grad():
             qs = self.critics.some(
                 obs_b.unsqueeze(1).expand(b, k, self.obs_dim).reshape(b * k, self.obs_dim),
                 acts.reshape(b * k, self.act_dim),
-                (0, 1) + (tuple(range(2, 2 + cfg.cost_critics)) if model is None else ()),
-            )
-            prefer = torch.min(qs[0], qs[1]).view(b, k)  # Q_r
+                which,
+            ) if which else ()  # fmt: skip
             if model is None:
-                risk, limit = _cautious(qs, 2).view(b, k), cfg.shield_threshold
+                first = 2 if cfg.shield_pick == "reward" else 0
+                risk, limit = _cautious(qs, first).view(b, k), cfg.shield_threshold
             else:
                 margin = lookahead_margin(
                     model, self.formula, obs_b, acts, cands, cfg.shield_lookahead
                 )
                 risk, limit = -margin, -cfg.shield_margin
-            if cfg.shield_pick == "nearest":  # the least change to the proposal
+            if cfg.shield_pick == "reward":
+                prefer = torch.min(qs[0], qs[1]).view(b, k)  # Q_r
+            else:  # nearest: the least change to the proposal
                 prefer = -(acts - prop.unsqueeze(1)).square().sum(dim=2)
             ok = risk <= limit
             best_ok = torch.where(ok, prefer, torch.full_like(prefer, -torch.inf)).argmax(dim=1)
