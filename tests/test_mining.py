@@ -433,6 +433,33 @@ def test_version_space_walk_starts_from_a_corner_of_the_bounds() -> None:
         assert np.all((vs.members >= problem.lo) & (vs.members <= problem.hi))
 
 
+def test_version_space_walks_one_hazard_at_a_time_and_finds_a_hazard_no_walk_pins() -> None:
+    """No walk comes within 0.9 of the third hazard: the labels leave its centre free over a
+    wide region. A random direction in all eight parameters barely moves any one centre, so the
+    plain walk calls it pinned (width < 0.2); walking one centre at a time shows the freedom,
+    and every member still fits every label."""
+    from cospec.mining.objective import balanced_mcr
+    from cospec.mining.problem import Problem
+    from cospec.mining.synthetic import HAZARD_CENTRES, hazard_template, hazard_truth, hazard_walks
+    from cospec.mining.version_space import VersionSpaceSettings, sample_version_space
+
+    ts = hazard_walks(300, seed=4)
+    xy = ts.traces - HAZARD_CENTRES[2]
+    ts = ts.select(np.flatnonzero(np.hypot(xy[..., 0], xy[..., 1]).min(axis=1) > 0.9))
+    f = stl.parse(hazard_template(4), ["x", "y"])
+    truth = np.array([[hazard_truth(HAZARD_CENTRES)[n] for n in f.parameters]])
+    widths = {}
+    for name, blocks in (("plain", None), ("blocks", [[0, 1], [2, 3], [4, 5], [6, 7]])):
+        problem = Problem(f, ts, np.full(8, -2.0), np.full(8, 2.0))
+        problem.evaluate(truth)
+        vs = sample_version_space(problem, VersionSpaceSettings(), seed=0, blocks=blocks)
+        assert vs.best_rate == 0.0 and balanced_mcr(f, ts, vs.members).max() == 0.0
+        widths[name] = vs.width
+    assert max(widths["plain"]["cx3"], widths["plain"]["cy3"]) < 0.2
+    assert min(widths["blocks"]["cx3"], widths["blocks"]["cy3"]) > 1.0
+    assert max(widths["blocks"][n] for n in ("cx1", "cy1", "cx2", "cy2")) < 0.2  # pinned ones
+
+
 def test_version_space_disagreement_marks_traces_inside_the_gap() -> None:
     rng = np.random.default_rng(1)
     peaks = np.concatenate([rng.uniform(1.0, 2.5, 15), rng.uniform(4.0, 5.0, 15)])

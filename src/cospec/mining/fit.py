@@ -155,7 +155,12 @@ def fit(
     space = None
     if vs_s is not None:
         t0 = time.perf_counter()
-        vs = sample_version_space(problem, vs_s, seed=seed)
+        # a template of repeated parts (hazards) also walks one part at a time: a random
+        # direction in all parameters barely moves any one part, so a part that the labels
+        # leave free would look pinned (docs/mining.md)
+        parts = parameter_blocks(names, groups)
+        parts = parts if any(len(b) > 1 for b in parts) else None
+        vs = sample_version_space(problem, vs_s, seed=seed, blocks=parts)
         phase += ["version-space"] * len(vs.members)
         if tiebreak == "centre":
             centre = np.array([vs.centre[n] for n in names])

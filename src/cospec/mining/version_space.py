@@ -119,9 +119,24 @@ class VersionSpace:
         )
 
 
-def _walk(problem: Problem, seeds_u: np.ndarray, threshold: float, s, rng):
+def _directions(shape: tuple[int, int], blocks: list[list[int]] | None, rng) -> list[np.ndarray]:
+    """The unit directions of one step of every chain: one over all parameters and, with
+    ``blocks``, one per block after it, each inside one block drawn at random per chain."""
+    out = [rng.normal(size=shape)]
+    for _ in range(len(blocks) if blocks else 0):
+        pick = rng.integers(len(blocks), size=shape[0])
+        mask = np.zeros(shape, dtype=bool)
+        for c, b in enumerate(pick):
+            mask[c, blocks[b]] = True
+        out.append(np.where(mask, rng.normal(size=shape), 0.0))
+    return [d / np.linalg.norm(d, axis=1, keepdims=True) for d in out]
+
+
+def _walk(problem: Problem, seeds_u: np.ndarray, threshold: float, s, rng, blocks=None):
     """Hit-and-run chains from ``seeds_u`` inside {rate <= threshold} (unit cube).
 
+    ``blocks``: index groups (one hazard's coordinates); each step then also moves one random
+    block per chain along a random direction inside it, as many times as there are blocks.
     Returns the accepted states (seeds included), the evaluations made, and the proposals that
     scored below the best rate of the seeds with their rates (a better region found on the way).
     """
@@ -132,9 +147,7 @@ def _walk(problem: Problem, seeds_u: np.ndarray, threshold: float, s, rng):
     samples = [seeds_u]
     evaluations = 0
     better_u, better_r = [], []
-    for _ in range(s.steps):
-        d = rng.normal(size=cur.shape)
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
+    for d in (d for _ in range(s.steps) for d in _directions(cur.shape, blocks, rng)):
         with np.errstate(divide="ignore", invalid="ignore"):
             t_a, t_b = (0.0 - cur) / d, (1.0 - cur) / d
         t_min = np.nanmax(np.where(d != 0, np.minimum(t_a, t_b), -np.inf), axis=1)
@@ -169,7 +182,10 @@ def _walk(problem: Problem, seeds_u: np.ndarray, threshold: float, s, rng):
 
 
 def sample_version_space(
-    problem: Problem, settings: VersionSpaceSettings | None = None, seed: int = 0
+    problem: Problem,
+    settings: VersionSpaceSettings | None = None,
+    seed: int = 0,
+    blocks: list[list[int]] | None = None,
 ) -> VersionSpace:
     """The version space around the best rate in ``problem``'s log (see the module text).
 
@@ -187,7 +203,7 @@ def sample_version_space(
     evaluations = 0
     for _ in range(s.rounds):
         threshold = best + float(s.tolerance) + 1e-12
-        U, n_eval, bu, br = _walk(problem, seeds_u, threshold, s, rng)
+        U, n_eval, bu, br = _walk(problem, seeds_u, threshold, s, rng, blocks)
         evaluations += n_eval
         if br.size == 0:
             break
