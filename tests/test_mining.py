@@ -458,6 +458,28 @@ def test_version_space_walks_one_hazard_at_a_time_and_finds_a_hazard_no_walk_pin
     assert max(widths["plain"]["cx3"], widths["plain"]["cy3"]) < 0.2
     assert min(widths["blocks"]["cx3"], widths["blocks"]["cy3"]) > 1.0
     assert max(widths["blocks"][n] for n in ("cx1", "cy1", "cx2", "cy2")) < 0.2  # pinned ones
+    # members are matched part by part to the incumbent: the pinned centres are the truth's
+    assert abs(vs.centre["cx1"] + 1.0) < 0.1 and abs(vs.centre["cy2"] - 1.0) < 0.1
+
+
+def test_version_space_matches_parts_only_where_the_template_is_symmetric_in_them() -> None:
+    from cospec.mining.problem import Problem
+    from cospec.mining.synthetic import hazard_walks
+    from cospec.mining.version_space import _align_parts, _interchangeable
+
+    ts = hazard_walks(40, seed=1, centres=np.array([[-1.0, 0.9], [0.9, 1.0]]))
+    x = np.array([-1.0, 0.9, 0.9, 1.0])
+    same = "G(not((sqrt((x - cx1)**2 + (y - cy1)**2) < 0.3) or (sqrt((x - cx2)**2 + (y - cy2)**2) < 0.3)))"
+    other = same.replace("< 0.3) or", "< 0.5) or")  # hazard 1 larger: not interchangeable
+    blocks = [[0, 1], [2, 3]]
+    for text, expect in ((same, True), (other, False)):
+        p = Problem(stl.parse(text, ["x", "y"]), ts, np.full(4, -2.0), np.full(4, 2.0))
+        assert _interchangeable(p, x, blocks) is expect
+    swapped = np.array([[0.9, 1.0, -1.0, 0.9], [-1.0, 0.9, 0.9, 1.0], [1.0, 1.1, -0.8, 0.9]])
+    aligned = _align_parts(swapped, x, blocks)
+    assert np.allclose(
+        aligned, [[-1.0, 0.9, 0.9, 1.0], [-1.0, 0.9, 0.9, 1.0], [-0.8, 0.9, 1.0, 1.1]]
+    )
 
 
 def test_version_space_disagreement_marks_traces_inside_the_gap() -> None:

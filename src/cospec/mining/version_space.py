@@ -5,7 +5,12 @@ sampler that walks inside the set. Each chain step draws a random direction, tak
 the bounding box through the current point, and proposes a point on it uniformly; a proposal
 outside the set shrinks the chord towards the current point (slice-sampling shrinkage) until
 one lands inside, so the chain never leaves the set and reaches slivers as thin as the data
-make them. All chains propose in one batched robustness call.
+make them. All chains propose in one batched robustness call. For a template of repeated parts
+(``blocks``: one hazard's coordinates each) every step also moves single parts, one random part
+per chain as many times as there are parts, along a random direction inside the part: a
+direction in all 16 coordinates of the goal barely moves any one hazard, so a hazard that no
+label pins looked pinned (width 0.1 where the truth, which fits every label as well, was 2.8
+away; docs/mining.md).
 
 The width of a parameter is the spread (max - min) of its values over the members: how far the
 labels so far leave that parameter undetermined. The centre is the members' mean: the chains'
@@ -14,7 +19,11 @@ that errs least towards any side the labels leave open. Where members disagree a
 predict it safe, some unsafe), a label on it would cut the set: that is what query selection
 asks about (:meth:`VersionSpace.disagreement`).
 
-Imports numpy only.
+For a template of interchangeable parts (the goal's hazards) a member is the same formula with
+its parts in any order; the width and centre are taken after each member's parts are matched
+to the fit's incumbent, so that they describe hazards, not slots.
+
+Imports numpy (and scipy's assignment, for interchangeable parts).
 """
 
 from __future__ import annotations
@@ -181,6 +190,36 @@ def _walk(problem: Problem, seeds_u: np.ndarray, threshold: float, s, rng, block
     return np.vstack(samples), evaluations, bu, br
 
 
+def _interchangeable(problem: Problem, x: np.ndarray, blocks: list[list[int]]) -> bool:
+    """Whether the template is the same formula under any order of its parts: blocks of one
+    size, and moving each part's values to the next part leaves every robustness as it was."""
+    if len({len(b) for b in blocks}) != 1 or len(blocks) < 2:
+        return False
+    rolled = x.copy()
+    for src, dst in zip(blocks, blocks[1:] + blocks[:1]):
+        rolled[dst] = x[src]
+    rob = problem.robustness(np.stack([x, rolled]))
+    return bool(np.allclose(rob[0], rob[1], rtol=0.0, atol=1e-9))
+
+
+def _align_parts(members: np.ndarray, ref: np.ndarray, blocks: list[list[int]]) -> np.ndarray:
+    """Each member with its parts reordered to lie nearest ``ref``'s (one assignment per
+    member), so that a part's width and centre describe one hazard, not whichever hazard the
+    slot happened to hold."""
+    from scipy.optimize import linear_sum_assignment
+
+    idx = np.array(blocks)  # (parts, size)
+    parts = members[:, idx]  # (m, parts, size)
+    # Euclidean, not squared: a part that sits on the reference's part stays matched to it
+    # (by the triangle inequality no swap with a distant free part is cheaper)
+    cost = np.sqrt(((parts[:, :, None, :] - ref[idx][None, None, :, :]) ** 2).sum(axis=-1))
+    out = members.copy()
+    for i in range(len(members)):
+        rows, cols = linear_sum_assignment(cost[i])
+        out[i, idx[cols].ravel()] = parts[i, rows].ravel()
+    return out
+
+
 def sample_version_space(
     problem: Problem,
     settings: VersionSpaceSettings | None = None,
@@ -198,6 +237,7 @@ def sample_version_space(
     rng = np.random.default_rng([seed, 4242])
     lo, span = problem.lo, problem.hi - problem.lo
     X, rates = problem.X, problem.rates
+    ref = X[problem.best()]  # the search's incumbent, that parts are matched to
     best = float(rates.min())
     seeds_u = np.unique(((X[rates <= best + s.tolerance + 1e-12] - lo) / span).round(12), axis=0)
     evaluations = 0
@@ -210,6 +250,8 @@ def sample_version_space(
         best = float(br.min())
         seeds_u = np.unique(bu[br <= best + s.tolerance + 1e-12].round(12), axis=0)
     members = lo + U * span
+    if blocks and _interchangeable(problem, ref, blocks):
+        members = _align_parts(members, ref, blocks)
     keep = members[rng.permutation(len(members))[: s.keep]]
     problem.evaluate(keep)
     names = problem.names
