@@ -356,6 +356,26 @@ def test_train_on_a_case_and_evaluate_through_its_env():
     assert res.frames[0].shape[0] == 3 and res.frames[0].dtype == np.uint8  # t = 0, 500, 1000
 
 
+def test_an_agent_trained_on_a_case_with_options_rebuilds_that_case(tmp_path):
+    from cospec.envs import get_case
+    from cospec.rl.evaluate import eval_env
+
+    small = get_case("goal", hazard_radius=0.2)
+    agent = train(small, small.true_formula(), 40, tiny(), progress=False, out_dir=tmp_path)
+    assert agent.case == {"name": "goal", "options": dict(small.options)}
+    again = Agent.load(tmp_path / "checkpoint.pt")
+    assert get_case(again.case) == small
+    env, made = eval_env(again, render=False, env=None)  # what evaluate and policy checks use
+    try:
+        assert made and env.unwrapped.task.hazards.size == 0.2
+    finally:
+        env.close()
+    # the default case keeps its plain name
+    assert train("goal", None, 10, tiny(), progress=False).case == "goal"
+    with pytest.raises(ConfigError, match="case reference"):
+        get_case({"name": "goal", "radius": 0.2})
+
+
 def test_an_agent_that_observes_its_signals_trains_evaluates_and_keeps_the_setting(tmp_path):
     agent = train(
         "halfcheetah_velocity", "G(not(v_x > 1.0))", 120, tiny(observe_signals=True),

@@ -11,7 +11,7 @@ case definitions are cheap to read.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from cospec.envs.case import Case
@@ -276,12 +276,25 @@ CASES: dict[str, Case] = {name: make_case() for name, make_case in _FACTORIES.it
 """The built-in cases by name."""
 
 
-def get_case(name_or_case: str | os.PathLike[str] | Case, **options: Any) -> Case:
+CaseRef = str | os.PathLike[str] | Case | Mapping[str, Any]
+
+
+def get_case(name_or_case: CaseRef, **options: Any) -> Case:
     """A case by name, a Case itself, or a case read from a ``.yaml``/``.yml`` file.
 
     ``options`` rebuild a built-in case with other options, e.g.
-    ``get_case("goal", hazard_radius=0.2)``, so that template, env and scene agree.
+    ``get_case("goal", hazard_radius=0.2)``, so that template, env and scene agree. A mapping
+    ``{"name": ..., "options": {...}}`` (what :func:`case_reference` gives) does the same.
     """
+    if isinstance(name_or_case, Mapping):
+        ref = dict(name_or_case)
+        name, given = ref.pop("name", None), ref.pop("options", {})
+        if not isinstance(name, str) or not isinstance(given, Mapping) or ref:
+            raise ConfigError(
+                "a case reference must be {'name': <built-in case>, 'options': {...}}, got "
+                f"{dict(name_or_case)!r}"
+            )
+        return get_case(name, **{**given, **options})
     if isinstance(name_or_case, Case):
         if options:
             if name_or_case.name in _FACTORIES and name_or_case == CASES[name_or_case.name]:
@@ -307,3 +320,19 @@ def get_case(name_or_case: str | os.PathLike[str] | Case, **options: Any) -> Cas
         return factory(**options)
     except TypeError as exc:
         raise ConfigError(f"case {text!r}: bad option(s) {sorted(options)}: {exc}") from exc
+
+
+def case_reference(case: Case) -> str | dict[str, Any]:
+    """How an agent names ``case`` so that :func:`get_case` rebuilds the same case: the name,
+    or, for a built-in case rebuilt with other options (the goal at another hazard radius),
+    ``{"name": ..., "options": {...}}``. Without the options, a checkpoint's evaluation and
+    policy checks would run in the default case's environment."""
+    if case.name in CASES and case != CASES[case.name] and case.options:
+        options = dict(case.options)
+        try:
+            rebuilt = get_case(case.name, **options)
+        except ConfigError:
+            return case.name
+        if rebuilt == case:
+            return {"name": case.name, "options": options}
+    return case.name

@@ -42,6 +42,13 @@ SELECT_SEED_BASE = 1_500_000_000
 SELECTION_NAME = "selection.json"
 
 
+def _case_name(ref: Any) -> str:
+    """A case reference (name, YAML path or {"name", "options"}) as a short label."""
+    if isinstance(ref, dict):
+        return str(ref.get("name", ""))
+    return "" if ref is None else str(ref)
+
+
 def _signal(info: dict[str, Any]) -> np.ndarray:
     if "signal" not in info:
         raise ValueError("the environment's info has no 'signal'; make it with cospec.envs.make")
@@ -348,7 +355,7 @@ class Collector:
             disable=not progress,
             unit="step",
             dynamic_ncols=True,
-            desc=f"{agent.algo} {agent.case or ''}".strip(),
+            desc=f"{agent.algo} {_case_name(agent.case)}".strip(),
         )
         ckpt, every = self.checkpoint_path, self.checkpoint_every
         check_every = cfg.select_every

@@ -58,7 +58,7 @@ class Agent:
         algo: str = "td3lag",
         formula: Any = None,
         seed: int = 0,
-        case: str | None = None,
+        case: str | dict[str, Any] | None = None,
     ) -> None:
         if algo not in ALGOS:
             raise ConfigError(f"algo must be one of {ALGOS}, got {algo!r}")

@@ -48,13 +48,16 @@ def make_env(case_or_env: Any, seed: int = 0, **overrides: Any) -> tuple[Any, An
     return make(case, seed=seed, **overrides), case
 
 
-def case_ref(case_or_env: Any, case: Any) -> str | None:
-    """How an agent names its case so it can rebuild the env: the name, or a YAML file's path."""
+def case_ref(case_or_env: Any, case: Any) -> str | dict[str, Any] | None:
+    """How an agent names its case so it can rebuild the env: the name, a YAML file's path, or
+    a built-in case's name with its options (cospec.envs.cases.case_reference)."""
     if case is None:
         return None
     if isinstance(case_or_env, (str, os.PathLike)) and str(case_or_env).endswith((".yaml", ".yml")):
         return os.path.abspath(os.fspath(case_or_env))
-    return case.name
+    from cospec.envs.cases import case_reference
+
+    return case_reference(case)
 
 
 def new_agent(
@@ -64,11 +67,11 @@ def new_agent(
     config: TD3Config,
     seed: int,
     algo: str | None = None,
-    ref: str | None = None,
+    ref: str | dict[str, Any] | None = None,
 ) -> Agent:
     """A fresh agent sized for `env` (td3 when formula is None unless algo says otherwise).
 
-    ``ref``: how the agent names its case (default the case's name; a YAML path for custom cases).
+    ``ref``: how the agent names its case (default the case's name; see :func:`case_ref`).
     """
     algo = algo or ("td3" if formula is None else "td3lag")
     if case is not None:
