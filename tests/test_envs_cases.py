@@ -187,6 +187,23 @@ def test_bad_yaml_names_the_field(tmp_path, change, field):
         load_case(path)
 
 
+def test_a_yaml_file_rebuilds_a_built_in_case_with_options(tmp_path):
+    path = tmp_path / "goal_small.yaml"
+    path.write_text("base: goal\noptions: {hazard_radius: 0.2}\n")
+    case = get_case(path)
+    assert case == get_case("goal", hazard_radius=0.2) and case.name == "goal"
+    assert case.presets == CASES["goal"].presets  # the built-in's presets come along
+    path.write_text("base: goal\noptions: {hazard_radius: 0.2}\ndelta: 0.9\n")
+    with pytest.raises(ConfigError, match=r"goal_small\.yaml: a file with 'base' takes only"):
+        get_case(path)
+    path.write_text("base: goal\noptions: {hazard_radius: 0.9}\n")
+    with pytest.raises(ConfigError, match=r"goal_small\.yaml: .*hazard_radius"):
+        get_case(path)
+    path.write_text("base: gaol\n")
+    with pytest.raises(ConfigError, match="unknown case 'gaol'"):
+        get_case(path)
+
+
 def test_missing_and_unparsable_yaml(tmp_path):
     with pytest.raises(InputFileError, match="nope.yaml: no such file"):
         load_case(tmp_path / "nope.yaml")

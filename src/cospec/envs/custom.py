@@ -18,6 +18,11 @@ Example (every key is described in docs/envs.md)::
         rl: {total_steps: 40000, cost_margin: 0.1, cost_limit: 2.5}   # TD3Config fields
         loop: {first_steps: 40000, later_steps: 10000}                # run settings
 
+A built-in case with other options needs only two keys::
+
+    base: goal
+    options: {hazard_radius: 0.2}
+
 Imports pyyaml, numpy and cospec.stl only.
 """
 
@@ -182,10 +187,32 @@ def _presets(value: Any, source: str) -> dict[str, dict[str, dict[str, Any]]]:
     return out
 
 
+def _built_in_with_options(data: Mapping[str, Any], source: str) -> Case:
+    """``base: goal`` with ``options: {hazard_radius: 0.2}``: a built-in case rebuilt with other
+    options (cospec.envs.cases.get_case), under its own name and presets."""
+    from cospec.envs.cases import get_case
+
+    extra = sorted(set(data) - {"base", "options"})
+    if extra:
+        raise ConfigError(
+            f"{source}: a file with 'base' takes only 'options' beside it, got {extra}; "
+            "write the whole case instead to change other fields"
+        )
+    if not isinstance(data["base"], str):
+        raise ConfigError(f"{_where(source, 'base')}: expected a built-in case name")
+    options = _mapping(data.get("options"), source, "options")
+    try:
+        return get_case(data["base"], **options)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from exc
+
+
 def case_from_dict(data: Mapping[str, Any], source: str = "case") -> Case:
     """A Case from plain data (the parsed YAML); errors name the offending key."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"{source}: expected a mapping of case fields at the top level")
+    if "base" in data:
+        return _built_in_with_options(data, source)
     unknown = sorted(set(data) - _KNOWN)
     if unknown:
         raise ConfigError(f"{source}: unknown key(s) {unknown}; known keys: {sorted(_KNOWN)}")
