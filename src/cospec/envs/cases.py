@@ -116,15 +116,16 @@ def _cpu_presets(
     quick: tuple[int, int],
     standard: tuple[int, int],
     standard_only: dict[str, Any] | None = None,
+    loop: dict[str, Any] | None = None,
     **rl: Any,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """Case.presets for quick and standard: (first, later) steps per preset, the same rl fields
-    (and ``standard_only``'s rl fields in standard alone)."""
+    (and ``standard_only``'s rl fields in standard alone), and ``loop``'s run settings in both."""
     extra = {"quick": {}, "standard": dict(standard_only or {})}
     return {
         name: {
             "rl": {"total_steps": first, **rl, **extra[name]},
-            "loop": {"first_steps": first, "later_steps": later},
+            "loop": {"first_steps": first, "later_steps": later, **(loop or {})},
         }
         for name, (first, later) in (("quick", quick), ("standard", standard))
     }
@@ -213,7 +214,14 @@ def goal_case(
         # the eight hazards are interchangeable parts: GP + EI over one hazard at a time reaches
         # a much lower rate than over all 16 coordinates at once (docs/mining.md)
         fit_method="bo_blocks",
-        presets=_cpu_presets(quick=(60_000, 20_000), standard=(300_000, 100_000), **_GOAL_COST),
+        presets=_cpu_presets(
+            quick=(60_000, 20_000),
+            standard=(300_000, 100_000),
+            # 16 centres: 6 queries an iteration left the fit 0.63 off after 38 labels; up to 20
+            # (13-16 taken) brought it to 0.24 after 76 (seed 0, docs/mining.md)
+            loop={"n_queries": 20},
+            **_GOAL_COST,
+        ),
         options={"hazard_radius": radius, "hazard_centres": [list(c) for c in centres]},
         env_setup={
             "task.hazards.locations": [list(c) for c in centres],
