@@ -217,8 +217,9 @@ def goal_case(
         presets=_cpu_presets(
             quick=(60_000, 20_000),
             standard=(300_000, 100_000),
-            # 16 centres: 6 queries an iteration left the fit 0.63 off after 38 labels; up to 20
-            # (13-16 taken) brought it to 0.24 after 76 (seed 0, docs/mining.md)
+            # 16 centres: 6 queries an iteration left the fit 0.63 off after 38 labels (before
+            # the version space's part moves); up to 20 (13-16 taken) with them, 0.24 off after
+            # 76 (seed 0; docs/rl.md)
             loop={"n_queries": 20},
             **_GOAL_COST,
         ),

@@ -23,7 +23,7 @@ A built-in case with other options needs only two keys::
     base: goal
     options: {hazard_radius: 0.2}
 
-Imports pyyaml, numpy and cospec.stl only.
+Imports pyyaml, numpy and cospec.stl only (and, for ``base``, the built-in cases).
 """
 
 from __future__ import annotations
