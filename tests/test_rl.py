@@ -390,6 +390,28 @@ def test_an_agent_that_observes_its_signals_trains_evaluates_and_keeps_the_setti
         again.apply_config(again.config.replace(observe_signals=False))
 
 
+def test_cli_trains_and_evaluates_a_case_of_ones_own(tmp_path):
+    import json
+
+    from cospec.cli import main
+
+    path = tmp_path / "cheetah_slow.yaml"
+    path.write_text(
+        "name: cheetah_slow\nenv_id: SafetyHalfCheetahVelocity-v1\n"
+        "signals: {x: 'data.qpos[0]', v_x: {source: 'info:x_velocity', at_reset: 'data.qvel[0]'}}\n"
+        "template: 'G(not(v_x > u))'\nbounds: {u: [0, 4]}\ntrue_params: {u: 1.5}\n"
+        "episode_length: 50\n"
+    )
+    out = tmp_path / "run"
+    args = ["train", str(path), "--algo", "td3lag", "--formula", "true", "--out", str(out),
+            "--steps", "120", "--set", "hidden_sizes=(32, 32)", "--set", "start_steps=60",
+            "--set", "learning_starts=60", "--set", "batch_size=32", "--eval-episodes", "1",
+            "--no-progress"]  # fmt: skip
+    assert main(args) == 0  # the evaluation rebuilds the env from the file, not the case's name
+    assert Agent.load(out / "checkpoint.pt").case == str(path.resolve())
+    assert json.loads((out / "eval.json").read_text())["eval"]["length"] == 50
+
+
 def test_cli_trains_resumes_and_reports(tmp_path, capsys):
     import json
 
