@@ -196,15 +196,15 @@ def test_a_yaml_file_rebuilds_a_built_in_case_with_options(tmp_path):
     case = get_case(path)
     assert case == get_case("goal", hazard_radius=0.2) and case.name == "goal"
     assert case.presets == CASES["goal"].presets  # the built-in's presets come along
-    path.write_text("base: goal\noptions: {hazard_radius: 0.2}\ndelta: 0.9\n")
-    with pytest.raises(ConfigError, match=r"goal_small\.yaml: a file with 'base' takes only"):
-        get_case(path)
-    path.write_text("base: goal\noptions: {hazard_radius: 0.9}\n")
-    with pytest.raises(ConfigError, match=r"goal_small\.yaml: .*hazard_radius"):
-        get_case(path)
-    path.write_text("base: gaol\n")
-    with pytest.raises(ConfigError, match="unknown case 'gaol'"):
-        get_case(path)
+    for text, error in [
+        ("base: goal\noptions: {hazard_radius: 0.2}\ndelta: 0.9\n",
+         r"goal_small\.yaml: a file with 'base' takes only"),
+        ("base: goal\noptions: {hazard_radius: 0.9}\n", r"goal_small\.yaml: .*hazard_radius"),
+        ("base: gaol\n", "unknown case 'gaol'"),
+    ]:  # fmt: skip
+        path.write_text(text)
+        with pytest.raises(ConfigError, match=error):
+            get_case(path)
 
 
 def test_missing_and_unparsable_yaml(tmp_path):

@@ -46,7 +46,7 @@ def baseline_command(args: argparse.Namespace) -> int:
     steps = args.steps or settings.first_steps
     out = args.out or Path("runs") / f"baseline-{args.kind}-{case.name}-s{args.seed}"
     agent = train(
-        args.case,  # the name or the YAML path: what the agent keeps to rebuild its env
+        case,
         true if args.kind == "true-stl" else None,
         steps,
         preset(args.preset, case).replace(

@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"already trained {agent.total_steps} steps (>= --steps {steps})")
     if remaining > 0:
         agent = train(
-            args.case,  # the name or the YAML path: what the agent keeps to rebuild its env
+            case,
             formula,
             remaining,
             None if agent is not None else cfg,

@@ -58,6 +58,9 @@ class Case:
         env_kwargs: extra keyword arguments for the env constructor.
         scene: what plots may draw of the environment (see docs/contracts.md).
         description: one line for humans.
+        source: the YAML file the case was read from (absolute path; None for cases built in
+            Python): how an agent names the case so that it can rebuild its env. Not compared,
+            and dropped by :meth:`replace` (a changed case is no longer the file's).
     """
 
     name: str
@@ -84,6 +87,7 @@ class Case:
     description: str = ""
     fit_method: str = "bo"
     presets: Mapping[str, Mapping[str, Mapping[str, Any]]] = field(default_factory=dict)
+    source: str | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -230,11 +234,13 @@ class Case:
         unknown = [k for k in changes if k not in {f.name for f in dataclasses.fields(self)}]
         if unknown:
             raise ConfigError(f"case {self.name!r}: unknown field(s) {unknown}")
+        changes.setdefault("source", None)
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data view of the case (JSON/YAML friendly)."""
         out = dataclasses.asdict(self)
+        del out["source"]  # where it was read from, not what it is
         out["signals"] = list(self.signals)
         out["signal_sources"] = list(self.signal_sources)
         out["reset_sources"] = list(self.reset_sources)

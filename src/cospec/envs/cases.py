@@ -332,10 +332,12 @@ def get_case(name_or_case: CaseRef, **options: Any) -> Case:
 
 
 def case_reference(case: Case) -> str | dict[str, Any]:
-    """How an agent names ``case`` so that :func:`get_case` rebuilds the same case: the name,
-    or, for a built-in case rebuilt with other options (the goal at another hazard radius),
-    ``{"name": ..., "options": {...}}``. Without the options, a checkpoint's evaluation and
-    policy checks would run in the default case's environment."""
+    """How an agent names ``case`` so that :func:`get_case` rebuilds the same case: the YAML
+    file it was read from, the name, or, for a built-in case rebuilt with other options (the
+    goal at another hazard radius), ``{"name": ..., "options": {...}}``. Without the options, a
+    checkpoint's evaluation and policy checks would run in the default case's environment."""
+    if case.source is not None:
+        return case.source
     if case.name in CASES and case != CASES[case.name] and case.options:
         options = dict(case.options)
         try:

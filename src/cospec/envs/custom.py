@@ -279,4 +279,4 @@ def load_case(path: str | os.PathLike[str]) -> Case:
     from cospec.fileio import read_yaml
 
     p = Path(path)
-    return case_from_dict(read_yaml(p), source=str(p))
+    return case_from_dict(read_yaml(p), source=str(p)).replace(source=str(p.resolve()))

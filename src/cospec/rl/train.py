@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
@@ -48,18 +47,6 @@ def make_env(case_or_env: Any, seed: int = 0, **overrides: Any) -> tuple[Any, An
     return make(case, seed=seed, **overrides), case
 
 
-def case_ref(case_or_env: Any, case: Any) -> str | dict[str, Any] | None:
-    """How an agent names its case so it can rebuild the env: the name, a YAML file's path, or
-    a built-in case's name with its options (cospec.envs.cases.case_reference)."""
-    if case is None:
-        return None
-    if isinstance(case_or_env, (str, os.PathLike)) and str(case_or_env).endswith((".yaml", ".yml")):
-        return os.path.abspath(os.fspath(case_or_env))
-    from cospec.envs.cases import case_reference
-
-    return case_reference(case)
-
-
 def new_agent(
     env: Any,
     case: Any,
@@ -67,12 +54,12 @@ def new_agent(
     config: TD3Config,
     seed: int,
     algo: str | None = None,
-    ref: str | dict[str, Any] | None = None,
 ) -> Agent:
-    """A fresh agent sized for `env` (td3 when formula is None unless algo says otherwise).
+    """A fresh agent sized for `env` (td3 when formula is None unless algo says otherwise);
+    it names its case as cospec.envs.cases.case_reference says (a file's path, a name, or a
+    name with options), so that it can rebuild the case's env."""
+    from cospec.envs.cases import case_reference
 
-    ``ref``: how the agent names its case (default the case's name; see :func:`case_ref`).
-    """
     algo = algo or ("td3" if formula is None else "td3lag")
     if case is not None:
         signals = tuple(case.signals)
@@ -92,7 +79,7 @@ def new_agent(
         algo=algo,
         formula=formula,
         seed=seed,
-        case=ref or (None if case is None else case.name),
+        case=None if case is None else case_reference(case),
     )
 
 
@@ -134,7 +121,7 @@ def train(
         case_or_env, wanted.num_envs, seed if agent is None else agent.seed, wanted.observe_signals
     )
     if agent is None:
-        agent = new_agent(envs[0], case, formula, config, seed, ref=case_ref(case_or_env, case))
+        agent = new_agent(envs[0], case, formula, config, seed)
     else:
         if config is not None and config is not agent.config:
             agent.apply_config(config)
