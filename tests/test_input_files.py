@@ -93,6 +93,19 @@ def test_damaged_json_in_a_run_directory(tmp_path, capsys):
     assert line == f"cospec: error: {run / 'summary.json'}: not UTF-8 text, so not JSON"
 
 
+def test_resume_refuses_an_option_the_run_would_ignore(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "settings.json").write_text('{"case": "circle"}')
+    for flag, argv in (("--n-queries", ["--n-queries", "9"]), ("--set", ["--set", "tau=0.1"]),
+                       ("--no-warm-start", ["--no-warm-start"])):  # fmt: skip
+        line = error_line(capsys, ["run", "--resume", run, *argv])
+        assert line.startswith(f"cospec: error: {flag} does not apply with --resume"), line
+        assert "--max-iterations" in line
+    line = error_line(capsys, ["run", "--resume", run, "--max-iterations", "0"])
+    assert "max_iterations must be a positive integer" in line
+
+
 def test_a_damaged_checkpoint(tmp_path, capsys):
     out = tmp_path / "t"
     out.mkdir()

@@ -213,6 +213,24 @@ def test_two_iterations_interrupted_then_resumed(tmp_path):
     assert "± 0.00" in (tmp_path / "agg" / "aggregate.md").read_text()
 
 
+def test_a_finished_run_goes_on_when_resumed_with_more_iterations(tmp_path):
+    """A run stopped at max_iterations trains one more iteration when resumed with a larger
+    one; the final policy is rolled out again (its cached evaluation was of fewer steps)."""
+    out, logs = tmp_path / "run", []
+    settings = tiny_settings(**PAPER_RULES, baselines=False, max_iterations=1)
+    first = run(settings, out, labeler=CountingLabeler(), progress=False, log=logs.append)
+    assert first["iterations"] == 1 and first["methods"]["ours"]["train_steps"] == 1_200
+    labeler = CountingLabeler()
+    settings.max_iterations = 2
+    more = run(settings, out, resume=True, labeler=labeler, progress=False, log=logs.append)
+    assert labeler.asked == [2]  # iteration 1 is not asked again
+    assert more["iterations"] == 2 and "max_iterations=2" in more["stop_reason"]
+    assert more["methods"]["ours"]["train_steps"] == 1_800
+    assert json.loads((RunDir(out).final / "ours.json").read_text())["train_steps"] == 1_800
+    assert json.loads(RunDir(out).settings.read_text())["max_iterations"] == 2
+    assert any("max_iterations 1 -> 2" in m for m in logs)
+
+
 @pytest.mark.slow
 def test_query_selection_loop_resumes_and_stops_on_the_label_budget(tmp_path):
     """cospec's loop: a pool with noisy rollouts, version-space queries plus a random alpha

@@ -176,12 +176,17 @@ def run_command(args: argparse.Namespace) -> int:
     if args.resume is not None:
         out = args.resume
         settings = LoopSettings.from_dict(_stored(out))
+        refuse_fixed_options(args)
         if args.labeler:
             settings.labeler = args.labeler  # who labels may change between sessions
         if args.device:
             settings.rl_overrides["device"] = args.device  # and the machine it runs on
         if args.baselines is not None:
             settings.baselines = args.baselines  # ours' loop is the same either way
+        for name in ("max_iterations", "label_budget"):  # a finished run goes on
+            if getattr(args, name) is not None:
+                setattr(settings, name, getattr(args, name))
+        settings.validate()
         labeler = build_labeler(args, settings)
         summary = run(settings, out, resume=True, labeler=labeler, progress=not args.quiet,
                       baseline_workers=workers)  # fmt: skip
@@ -202,6 +207,31 @@ def run_command(args: argparse.Namespace) -> int:
                       baseline_workers=workers)  # fmt: skip
     print_result(summary, Path(out))
     return 0
+
+
+# run options a resumed run cannot change (dest: flag): its loop keeps the settings it began with
+_FIXED_ON_RESUME = {
+    "baseline_steps": "--baseline-steps", "first_steps": "--first-steps",
+    "later_steps": "--later-steps", "rollouts": "--rollouts", "eval_episodes": "--eval-episodes",
+    "checkpoint_every": "--checkpoint-every", "animate_every": "--animate",
+    "initial_traces": "--initial-traces", "queries": "--queries", "n_queries": "--n-queries",
+    "alpha_sample": "--alpha-sample", "alpha_every_iteration": "--alpha-every-iteration",
+    "pool_factor": "--pool-factor", "stop_rule": "--stop-rule", "stop_width": "--stop-width",
+    "fit_tiebreak": "--tiebreak",
+}  # fmt: skip
+
+
+def refuse_fixed_options(args: argparse.Namespace) -> None:
+    """With --resume, an option the run would ignore is an error naming it (not a silent no)."""
+    given = [flag for dest, flag in _FIXED_ON_RESUME.items() if getattr(args, dest) is not None]
+    given += ["--set"] * bool(args.rl_set) + ["--paper-rules"] * bool(args.paper_rules)
+    given += ["--no-warm-start"] * (not args.warm_start)
+    if given:
+        raise ConfigError(
+            f"{given[0]} does not apply with --resume: a run keeps the settings it began with "
+            "(settings.json); --resume takes --labeler, --device, --baselines, --max-iterations "
+            "and --label-budget"
+        )
 
 
 def query_overrides(args: argparse.Namespace) -> dict:

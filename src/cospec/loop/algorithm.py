@@ -567,7 +567,11 @@ class Run:
         path = self.rd.final / f"{method}.npz"
         info_path = self.rd.final / f"{method}.json"
         if path.exists() and info_path.exists():
-            return read_json(info_path)
+            info = read_json(info_path)
+            if info.get("train_steps") == int(agent.total_steps):
+                return info
+            # the run went on after this evaluation (resumed with more iterations, or a
+            # baseline trained to ours' new step count): roll the policy it hands back out again
         formulas = {"learned": learned}
         if self.true_formula is not None:
             formulas["true"] = self.true_formula
@@ -645,7 +649,8 @@ def run(
     """Run (or resume) Algorithm 1 and its baselines in ``out_dir``; returns the summary.
 
     ``resume``: the run's stored settings apply; of ``settings`` (may be None) only the
-    labeller, the device and whether the baselines train are taken over.
+    labeller, the device, whether the baselines train, ``max_iterations`` and ``label_budget``
+    are taken over (the last two extend a finished run: its later iterations follow on).
 
     ``baseline_workers`` > 1: the two baselines train side by side as Ray tasks (the same
     agents as one after the other; a machine setting, not part of the run's settings)."""
@@ -664,6 +669,12 @@ def run(
             stored.baselines = settings.baselines
             write_json(rd.settings, stored.to_dict())
             log(f"baselines {'on' if stored.baselines else 'off'} for this run from now on")
+        for name in ("max_iterations", "label_budget"):  # how far the loop goes, not how
+            before = getattr(stored, name)
+            if settings is not None and getattr(settings, name) != before:
+                setattr(stored, name, getattr(settings, name))
+                write_json(rd.settings, stored.to_dict())
+                log(f"{name} {before} -> {getattr(stored, name)} for this run from now on")
         settings = stored
     elif settings is None:
         raise ConfigError("settings are required for a new run")
