@@ -8,7 +8,7 @@ import pytest
 from cospec import stl
 from cospec.errors import ConfigError
 from cospec.loop import LoopSettings
-from cospec.loop.queries import partition_entropy, pool_plan, select_queries
+from cospec.loop.queries import partition_entropy, pool_plan, select_queries, steer_targets
 from cospec.mining import VersionSpace
 from cospec.traces import TraceSet
 
@@ -79,6 +79,32 @@ def test_without_a_version_space_queries_go_nearest_the_fitted_boundary():
     assert sorted(out["queries"]) == [1, 2]
 
 
+def test_steered_rollouts_go_where_members_see_a_hazard_the_fit_does_not():
+    # one hazard of radius 0.3; the fit puts it at (1, 1), the members anywhere on the line
+    # y = -1 from x = -1.5 to -0.5: the dispute is there, never near the fitted hazard
+    template = stl.parse("G(not(sqrt((x - cx)**2 + (y - cy)**2) < 0.3))", ["x", "y"])
+    fitted = template.bind(cx=1.0, cy=1.0)
+    xs = np.linspace(-1.5, -0.5, 21)
+    members = np.stack([xs, np.full_like(xs, -1.0)], -1)
+    space = VersionSpace(("cx", "cy"), members, {"cx": -1.5, "cy": -1.0}, {"cx": -0.5, "cy": -1.0},
+                         0.0, 0.0, len(xs), 0)  # fmt: skip
+    out = steer_targets(space, template, fitted, ("x", "y"), (-2, 2), (-2, 2), 5, spacing=0.4)
+    assert 2 <= len(out) <= 5
+    pts = np.array([[t["x"], t["y"]] for t in out])
+    assert np.all(np.abs(pts[:, 1] + 1.0) < 0.3) and np.all((pts[:, 0] > -1.9) & (pts[:, 0] < -0.1))
+    gaps = np.hypot(*(pts[:, None] - pts[None]).transpose(2, 0, 1))[np.triu_indices(len(pts), 1)]
+    assert np.all(gaps >= 0.4 - 1e-9)  # spread out
+    assert all(0.0 < t["score"] <= 1.0 for t in out)
+    assert out == sorted(out, key=lambda t: -t["score"])
+    # members that all agree with the fit: nothing to settle, nowhere to go
+    same = VersionSpace(("cx", "cy"), np.array([[1.0, 1.0]]), {"cx": 1.0, "cy": 1.0},
+                        {"cx": 1.0, "cy": 1.0}, 0.0, 0.0, 1, 0)  # fmt: skip
+    assert steer_targets(same, template, fitted, ("x", "y"), (-2, 2), (-2, 2), 5) == []
+    assert steer_targets(None, template, fitted, ("x", "y"), (-2, 2), (-2, 2), 5) == []
+    with pytest.raises(ConfigError, match="signals x and y"):
+        steer_targets(space, template, fitted, ("v_x", "x"), (-2, 2), (-2, 2), 5)
+
+
 def test_query_settings_errors_name_the_field():
     base = dict(case="halfcheetah_velocity")
     with pytest.raises(ConfigError, match="queries must be one of"):
@@ -93,6 +119,8 @@ def test_query_settings_errors_name_the_field():
         LoopSettings(**base, pool_noise=[-0.1])
     with pytest.raises(ConfigError, match="stop_width"):
         LoopSettings(**base, stop_width=-1.0)
+    with pytest.raises(ConfigError, match="pool_steer must be a non-negative integer"):
+        LoopSettings(**base, pool_steer=-2)
     # settings written before query selection existed resume under the paper's rules
     old = LoopSettings.from_dict({"case": "circle"})
     assert (old.queries, old.stop_rule, old.fit_polish) == ("all", "paper", False)

@@ -376,6 +376,34 @@ def test_an_agent_trained_on_a_case_with_options_rebuilds_that_case(tmp_path):
         get_case({"name": "goal", "radius": 0.2})
 
 
+def test_steered_rollouts_start_with_the_goal_where_asked():
+    from cospec.envs import make
+
+    env = make("goal", seed=0)
+    try:
+        plain, _ = env.reset(seed=7)
+        drawn = env.unwrapped.task.goal.pos[:2].copy()
+        moved, info = env.reset(seed=7, options={"goal": (1.5, -1.5)})
+        np.testing.assert_allclose(env.unwrapped.task.goal.pos[:2], [1.5, -1.5])
+        assert not np.allclose(plain, moved)  # the goal lidar sees it there
+        again, _ = env.reset(seed=7)  # the next reset draws its goal as before
+        np.testing.assert_allclose(env.unwrapped.task.goal.pos[:2], drawn)
+        np.testing.assert_array_equal(again, plain)
+    finally:
+        env.close()
+    circle = make("circle", seed=0)
+    try:
+        with pytest.raises(ConfigError, match="no goal to place"):
+            circle.reset(options={"goal": (0.0, 0.0)})
+    finally:
+        circle.close()
+    agent = train("goal", None, 10, tiny(), progress=False)
+    res = agent.evaluate(2, seed=3, goals=[(1.5, -1.5), (-1.5, 1.5)])
+    assert [p["goal"] for p in res.traces.provenance] == [[1.5, -1.5], [-1.5, 1.5]]
+    with pytest.raises(ConfigError, match="one \\(x, y\\) per episode"):
+        agent.evaluate(2, seed=3, goals=[(1.5, -1.5)])
+
+
 def test_an_agent_that_observes_its_signals_trains_evaluates_and_keeps_the_setting(tmp_path):
     agent = train(
         "halfcheetah_velocity", "G(not(v_x > 1.0))", 120, tiny(observe_signals=True),

@@ -68,6 +68,9 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    "in iterations that ask no queries, the ones the loop can stop after)")  # fmt: skip
     q.add_argument("--pool-factor", type=int, default=None,
                    help="disagreement: candidate pool = this times --rollouts (default 3)")  # fmt: skip
+    q.add_argument("--pool-steer", type=int, default=None,
+                   help="disagreement, goal cases: pool rollouts steered (by placing the goal) "
+                   "where the version space disputes a hazard (default 0)")  # fmt: skip
     q.add_argument("--stop-rule", choices=("spec", "paper"), default=None,
                    help="spec (default): alpha >= delta and the version space narrower than "
                    "--stop-width, or --label-budget spent; paper: alpha >= delta")  # fmt: skip
@@ -216,7 +219,7 @@ _FIXED_ON_RESUME = {
     "checkpoint_every": "--checkpoint-every", "animate_every": "--animate",
     "initial_traces": "--initial-traces", "queries": "--queries", "n_queries": "--n-queries",
     "alpha_sample": "--alpha-sample", "alpha_every_iteration": "--alpha-every-iteration",
-    "pool_factor": "--pool-factor", "stop_rule": "--stop-rule", "stop_width": "--stop-width",
+    "pool_factor": "--pool-factor", "pool_steer": "--pool-steer", "stop_rule": "--stop-rule", "stop_width": "--stop-width",
     "fit_tiebreak": "--tiebreak",
 }  # fmt: skip
 
@@ -242,6 +245,7 @@ def query_overrides(args: argparse.Namespace) -> dict:
         "alpha_sample": args.alpha_sample,
         "alpha_every_iteration": args.alpha_every_iteration,
         "pool_factor": args.pool_factor,
+        "pool_steer": args.pool_steer,
         "stop_rule": args.stop_rule,
         "stop_width": args.stop_width,
         "label_budget": args.label_budget,

@@ -14,7 +14,31 @@ from cospec.envs.signals import SignalReader
 
 gymnasium = import_quietly("gymnasium")
 
-__all__ = ["CaseEnv", "SignalObservation", "StackedSignals"]
+__all__ = ["CaseEnv", "SignalObservation", "StackedSignals", "place_goal"]
+
+
+def place_goal(root: Any, goal: Any, case: Any = None) -> Any:
+    """Move the goal of a freshly reset Safety-Gymnasium goal task to ``goal`` (x, y); returns
+    the observation of the state with the goal there. ConfigError where the env has no goal."""
+    from cospec.errors import ConfigError
+
+    task = getattr(root, "task", None)
+    layout = getattr(getattr(task, "world_info", None), "layout", None)
+    if task is None or not hasattr(task, "goal") or not layout or "goal" not in layout:
+        name = getattr(case, "name", None) or getattr(root, "spec", None) or type(root).__name__
+        raise ConfigError(f"case {name!r}: its env has no goal to place (pool_steer needs one)")
+    pos = np.asarray(goal, dtype=np.float64).reshape(-1)
+    if pos.shape != (2,) or not np.all(np.isfinite(pos)):
+        raise ConfigError(f"goal must be two finite numbers (x, y), got {goal!r}")
+    import mujoco
+
+    layout["goal"] = pos.copy()
+    task.world_info.world_config_dict["geoms"]["goal"]["pos"][:2] = pos
+    task._set_goal(pos)
+    mujoco.mj_forward(task.model, task.data)
+    if hasattr(task, "last_dist_goal"):  # the distance reward counts from the goal's new place
+        task.last_dist_goal = task.dist_goal()
+    return task.obs()
 
 
 class CaseEnv(gymnasium.Wrapper):
@@ -47,11 +71,19 @@ class CaseEnv(gymnasium.Wrapper):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
-        """Reset; the signal of the initial state is in ``info["signal"]``."""
+        """Reset; the signal of the initial state is in ``info["signal"]``.
+
+        ``options={"goal": (x, y)}`` on a navigation env with a goal (SafetyPointGoal): the
+        episode's first goal sits at (x, y) instead of where the layout drew it (later goals,
+        once one is reached, are drawn as usual)."""
         if seed is None and self._pending_seed is not None:
             seed = self._pending_seed
         self._pending_seed = None
-        obs, info = self.env.reset(seed=seed, options=options)
+        options = dict(options or {})
+        goal = options.pop("goal", None)
+        obs, info = self.env.reset(seed=seed, options=options or None)
+        if goal is not None:
+            obs = place_goal(self._root, goal, self.case)
         info = dict(info)
         info["signal"] = self.reader.at_reset(self._root, info)
         info["env_cost"] = 0.0

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from cospec.errors import ConfigError
-from cospec.loop.queries import format_alpha, pool_plan, select_queries
+from cospec.loop.queries import format_alpha, pool_plan, select_queries, steer_targets
 from cospec.loop.rundir import RunDir, read_json, write_json
 from cospec.loop.settings import LoopSettings
 from cospec.traces import TraceSet
@@ -204,11 +204,12 @@ class Run:
             agent.save(agent_path)
         return agent
 
-    def rollouts(self, k: int, agent, formula) -> tuple[TraceSet, dict[str, Any]]:
-        """Iteration ``k``'s rollouts: the policy's own, then (query selection) the noisy pool.
+    def rollouts(self, k: int, agent, formula, fit=None) -> tuple[TraceSet, dict[str, Any]]:
+        """Iteration ``k``'s rollouts: the policy's own, then (query selection) the noisy pool
+        and the ``pool_steer`` rollouts steered to where ``fit``'s version space disputes.
 
-        Provenance ``action_noise`` tells them apart (0 for the policy's own); the returns and
-        costs in the info are those of the policy's own rollouts.
+        Provenance ``action_noise`` and ``goal`` tell them apart (noise 0 and no goal for the
+        policy's own); the returns and costs in the info are those of the policy's own rollouts.
         """
         it = self.rd.iteration(k)
         path, info_path = it / "rollouts.npz", it / "rollouts_eval.json"
@@ -221,8 +222,10 @@ class Run:
         plan = [(0.0, s.rollouts)]
         if s.queries == "disagreement":
             plan = pool_plan(s.rollouts, s.pool_factor, tuple(s.pool_noise))
+        targets = self.steer_targets(fit) if s.queries == "disagreement" else []
+        steered = [(0.0, len(targets))] if targets else []
         parts, frames = [], []
-        for part, (noise, n) in enumerate(plan):
+        for part, (noise, n) in enumerate(plan + steered):
             res = agent.evaluate(
                 n,
                 formulas=formulas,
@@ -230,6 +233,7 @@ class Run:
                 render_every=s.animate_every,
                 action_noise=noise,
                 noise_hold=s.pool_noise_hold,
+                goals=[(t["x"], t["y"]) for t in targets] if part == len(plan) else None,
             )
             parts.append(res)
             frames += list(res.frames or [])
@@ -252,11 +256,27 @@ class Run:
                 {"action_noise": nz, "episodes": n, "noise_hold": s.pool_noise_hold if nz else 1}
                 for nz, n in plan
             ],
+            "steered": targets,
             "rollout_env_steps": int(sum(int(r.lengths.sum()) for r in parts)),
         }
         traces.save(path)
         write_json(info_path, info)
         return traces, info
+
+    def steer_targets(self, fit) -> list[dict[str, float]]:
+        """Where this iteration's ``pool_steer`` rollouts are sent (loop.queries.steer_targets)."""
+        s = self.settings
+        if not s.pool_steer or fit is None:
+            return []
+        scene = self.case.scene
+        if scene.get("kind") != "xy":
+            raise ConfigError(
+                f"pool_steer: case {self.case.name!r} is not a navigation case (scene kind xy)"
+            )
+        return steer_targets(
+            fit.space, self.template, fit.formula, self.case.signals,
+            tuple(scene["xlim"]), tuple(scene["ylim"]), s.pool_steer,
+        )  # fmt: skip
 
     def choose(self, k: int, pool: TraceSet, fit, labels_so_far: int) -> dict[str, Any]:
         """Which pool rollouts are labelled in iteration ``k`` (``queries.json``, cached)."""
@@ -274,7 +294,9 @@ class Run:
             width = fit.version_space["max_width"] if fit.version_space else float("inf")
             if s.stop_rule == "spec" and width <= s.stop_width:
                 n_q = 0  # the labels already pin the parameters down: only alpha is left
-            own = np.array([p.get("action_noise", 0.0) == 0.0 for p in pool.provenance])
+            own = np.array(
+                [p.get("action_noise", 0.0) == 0.0 and "goal" not in p for p in pool.provenance]
+            )
             chosen = select_queries(
                 pool, own, max(n_alpha, 1), n_q, fit.space, self.template, fit.formula,
                 seed=s.seed * FIT_SEED + k, alpha_only_without_queries=not s.alpha_always,
@@ -431,7 +453,7 @@ class Run:
                 s.later_steps if warm else s.first_steps,
                 self.rd.iteration(k - 1) / "agent.pt" if warm else None,
             )
-            pool, info = self.rollouts(k, agent, formula)
+            pool, info = self.rollouts(k, agent, formula, fit)
             chosen = self.choose(k, pool, fit, dataset.n_labelled)
             labelled = self.label(k, pool, chosen)
             dataset = dataset.append(labelled)

@@ -3,7 +3,9 @@
 Query selection (``queries="disagreement"``, the default). Each iteration rolls out a pool of
 ``pool_factor * rollouts`` candidates: ``rollouts`` of the policy as it is (deterministic) and
 the rest with exploration noise on the actions (``pool_noise`` levels, evenly), which wander
-towards the edges of what the policy keeps safe. The person labels
+towards the edges of what the policy keeps safe; on goal cases ``pool_steer`` more start with
+their goal placed where the version space disputes a hazard (``steer_targets``). The person
+labels
 
 - ``alpha_sample`` of the policy's own rollouts drawn at random: alpha is estimated from these
   alone, so it stays an unbiased estimate of the policy's safe fraction; and
@@ -44,6 +46,7 @@ __all__ = [
     "format_alpha",
     "pool_plan",
     "select_queries",
+    "steer_targets",
     "partition_entropy",
 ]
 
@@ -65,6 +68,53 @@ def pool_plan(rollouts: int, pool_factor: int, noise: tuple[float, ...]) -> list
         base, rem = divmod(extra, len(levels))
         plan += [(lv, base + (1 if i < rem else 0)) for i, lv in enumerate(levels)]
     return [(lv, n) for lv, n in plan if n > 0]
+
+
+def steer_targets(
+    space: Any,
+    template: Any,
+    fitted: Any,
+    signals: tuple[str, ...],
+    xlim: tuple[float, float],
+    ylim: tuple[float, float],
+    n: int,
+    spacing: float = 0.5,
+    grid: int = 41,
+    clearance: float = 0.2,
+) -> list[dict[str, float]]:
+    """Up to ``n`` places to steer rollouts to (goal cases): points of the plane where the
+    version space's members most often see a violation while the fitted formula sees none.
+
+    A rollout sent there by a goal-seeking policy (whose shield keeps it out of the fitted
+    formula's violations only) settles what the members dispute: its label tells whether
+    something unsafe lies there. Points are a ``grid`` x ``grid`` lattice over ``xlim`` x
+    ``ylim``, taken greedily by score, at least ``spacing`` apart; points no member disputes are
+    never taken, nor points within ``clearance`` of the fitted formula's violations (where a
+    shielded policy could not go: its shield keeps a margin from them). Each entry: ``x``, ``y`` and ``score`` (the share of members that see a
+    violation there)."""
+    if space is None or not len(space.members) or n <= 0:
+        return []
+    if tuple(signals[:2]) != ("x", "y"):
+        from cospec.errors import ConfigError
+
+        raise ConfigError(f"pool_steer needs signals x and y first, got {list(signals)}")
+    from cospec import stl
+
+    xs, ys = np.linspace(*xlim, grid), np.linspace(*ylim, grid)
+    pts = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
+    states = np.zeros((len(pts), 1, len(signals)))
+    states[:, 0, :2] = pts
+    probe = TraceSet(tuple(signals), states)
+    unsafe_share = 1.0 - space.predictions(template, probe).mean(axis=0)
+    fitted_safe = np.asarray(stl.robustness(fitted, states)) > clearance
+    score = np.where(fitted_safe, unsafe_share, 0.0)
+    chosen: list[dict[str, float]] = []
+    for j in np.argsort(-score, kind="stable"):
+        if score[j] <= 0.0 or len(chosen) >= n:
+            break
+        if all(np.hypot(pts[j, 0] - c["x"], pts[j, 1] - c["y"]) >= spacing for c in chosen):
+            chosen.append({"x": float(pts[j, 0]), "y": float(pts[j, 1]), "score": float(score[j])})
+    return chosen
 
 
 def partition_entropy(pred: np.ndarray) -> float:

@@ -61,6 +61,8 @@ class LoopSettings:
     # levels of the pool's boundary-seeking rollouts (fraction of half the action range)
     pool_noise_hold: int = 25  # disagreement: env steps each noise draw of the pool is held
     # (1: a new draw every step): held pushes stray further (docs/run-directory.md)
+    pool_steer: int = 0  # disagreement, goal cases: pool rollouts more, each with its first goal
+    # placed where the version space most sees a hazard the fit does not (loop.queries)
     stop_rule: str = "spec"  # spec: alpha >= delta and version space narrow, or label budget
     # spent | paper: alpha >= delta
     stop_width: float = 0.03  # spec: the version space's width in every parameter at most this
@@ -84,10 +86,10 @@ class LoopSettings:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
-        if not isinstance(self.animate_every, int) or self.animate_every < 0:
-            raise ConfigError(
-                f"animate_every must be a non-negative integer, got {self.animate_every!r}"
-            )
+        for name in ("animate_every", "pool_steer"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ConfigError(f"{name} must be a non-negative integer, got {value!r}")
         if not isinstance(self.later_steps, int) or self.later_steps < 0:
             raise ConfigError(
                 f"later_steps must be a non-negative integer, got {self.later_steps!r}"

@@ -101,6 +101,7 @@ def _run_episodes(
     render_every: int,
     action_noise: float,
     noise_hold: int,
+    goals: Any = None,
 ):
     """Signals, returns, lengths, env costs, frames and seeds of ``n_episodes`` episodes."""
     base = EVAL_SEED_BASE + agent.total_steps if seed is None else int(seed)
@@ -110,7 +111,8 @@ def _run_episodes(
     shield_rates = []
     for i in range(n_episodes):
         ep_seed = base + i
-        obs, info = env.reset(seed=ep_seed)
+        options = None if goals is None else {"goal": goals[i]}
+        obs, info = env.reset(seed=ep_seed, options=options)
         noise_rng = np.random.default_rng([ep_seed, 31]) if action_noise > 0 else None
         sig = [np.asarray(info["signal"], dtype=np.float64)]
         ret, ecost, shots = 0.0, 0.0, []
@@ -158,6 +160,7 @@ def evaluate(
     env: Any = None,
     action_noise: float = 0.0,
     noise_hold: int = 1,
+    goals: Any = None,
 ) -> EvalResult:
     """Run `n_episodes` episodes of the agent's policy (deterministic unless `action_noise`).
 
@@ -171,6 +174,9 @@ def evaluate(
     the policy's path, towards the edges of what it keeps safe. ``noise_hold`` > 1 keeps each
     draw for that many steps (piecewise-constant noise): a push in one direction that lasts, so
     the rollout strays further from the policy's path than independent draws of the same size.
+    ``goals`` (goal cases): one (x, y) per episode, where that episode's first goal is placed, so
+    a goal-seeking policy is steered there (cospec.envs.wrappers.place_goal); provenance
+    ``goal`` records it.
     """
     if not isinstance(n_episodes, (int, np.integer)) or n_episodes <= 0:
         raise ConfigError(f"n_episodes must be a positive integer, got {n_episodes!r}")
@@ -180,13 +186,19 @@ def evaluate(
         raise ConfigError(f"action_noise must be a finite number >= 0, got {action_noise!r}")
     if not isinstance(noise_hold, (int, np.integer)) or noise_hold < 1:
         raise ConfigError(f"noise_hold must be a positive integer, got {noise_hold!r}")
+    if goals is not None:
+        goals = [tuple(float(v) for v in g) for g in goals]
+        if len(goals) != n_episodes or any(len(g) != 2 for g in goals):
+            raise ConfigError(
+                f"goals must hold one (x, y) per episode ({n_episodes}), got {goals!r}"
+            )
     from cospec.traces import TraceSet
 
     fs = _formulas(agent, formulas)
     env, made = eval_env(agent, render_every > 0, env)
     try:
         episodes = _run_episodes(
-            agent, env, int(n_episodes), seed, render_every, action_noise, int(noise_hold)
+            agent, env, int(n_episodes), seed, render_every, action_noise, int(noise_hold), goals
         )
     finally:
         if made:
@@ -213,8 +225,9 @@ def evaluate(
             "formula": None if agent.formula is None else str(agent.formula),
             "action_noise": float(action_noise),
             **({"noise_hold": int(noise_hold)} if action_noise > 0 and noise_hold > 1 else {}),
+            **({"goal": list(goals[i])} if goals is not None else {}),
         }
-        for s in seeds
+        for i, s in enumerate(seeds)
     ]
     ts = TraceSet(agent.signals, traces, lengths=trace_lengths, provenance=provenance)
     return EvalResult(

@@ -473,13 +473,14 @@ class Agent:
         env: Any = None,
         action_noise: float = 0.0,
         noise_hold: int = 1,
+        goals: Any = None,
     ) -> Any:
         """Rollouts (deterministic unless ``action_noise``); see cospec.rl.evaluate.evaluate."""
         from cospec.rl.evaluate import evaluate
 
         return evaluate(
             self, n_episodes, formulas=formulas, seed=seed, render_every=render_every, env=env,
-            action_noise=action_noise, noise_hold=noise_hold,
+            action_noise=action_noise, noise_hold=noise_hold, goals=goals,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ persistence
