@@ -398,8 +398,16 @@ def test_steered_rollouts_start_with_the_goal_where_asked():
     finally:
         circle.close()
     agent = train("goal", None, 10, tiny(), progress=False)
-    res = agent.evaluate(2, seed=3, goals=[(1.5, -1.5), (-1.5, 1.5)])
-    assert [p["goal"] for p in res.traces.provenance] == [[1.5, -1.5], [-1.5, 1.5]]
+    env = make("goal", seed=0, observe_signals=True)
+    try:
+        env.reset(seed=4)
+        start = env.unwrapped.task.agent.pos[:2].copy()
+    finally:
+        env.close()
+    res = agent.evaluate(2, seed=3, goals=[(1.5, -1.5), tuple(start)])
+    assert [p["goal"] for p in res.traces.provenance] == [[1.5, -1.5], list(start)]
+    # a goal at the agent's feet is reached at once: the steered episode ends there
+    assert res.lengths[1] <= 3 and res.traces.lengths[1] == res.lengths[1] + 1
     with pytest.raises(ConfigError, match="one \\(x, y\\) per episode"):
         agent.evaluate(2, seed=3, goals=[(1.5, -1.5)])
 

@@ -138,7 +138,9 @@ def _run_episodes(
             sig.append(np.asarray(info["signal"], dtype=np.float64))
             if render_every and t % render_every == 0:
                 shots.append(env.render())
-            done = bool(terminated or truncated)
+            # a steered rollout ends at its goal: its trace is the way there, so its label
+            # speaks of that way alone
+            done = bool(terminated or truncated or (options and info.get("goal_met")))
         signals_per_ep.append(np.stack(sig))
         returns.append(ret)
         lengths.append(t)
@@ -175,8 +177,8 @@ def evaluate(
     draw for that many steps (piecewise-constant noise): a push in one direction that lasts, so
     the rollout strays further from the policy's path than independent draws of the same size.
     ``goals`` (goal cases): one (x, y) per episode, where that episode's first goal is placed, so
-    a goal-seeking policy is steered there (cospec.envs.wrappers.place_goal); provenance
-    ``goal`` records it.
+    a goal-seeking policy is steered there (cospec.envs.wrappers.place_goal), and the episode
+    ends when it gets there (or at the episode length); provenance ``goal`` records it.
     """
     if not isinstance(n_episodes, (int, np.integer)) or n_episodes <= 0:
         raise ConfigError(f"n_episodes must be a positive integer, got {n_episodes!r}")
