@@ -327,6 +327,14 @@ def test_iterations_that_ask_queries_label_no_alpha_sample(tmp_path):
     assert LoopSettings.from_dict({"case": "halfcheetah_velocity"}).alpha_always  # old runs
     paper = tiny_settings(**PAPER_RULES)
     assert paper.alpha_always and not tiny_settings().alpha_always
+    # each fit after the first starts from the one before and members of its version space
+    fits = [json.loads((rd.iteration(k) / "fit.json").read_text()) for k in (1, 2, 3)]
+    assert "warm" not in {h["phase"] for h in fits[0]["history"]}
+    for before, after in zip(fits, fits[1:]):
+        warm = [h for h in after["history"] if h["phase"] == "warm"]
+        assert 2 <= len(warm) <= 16 and warm[0]["params"] == before["params"]
+    assert not paper.fit_warm_start and tiny_settings().fit_warm_start
+    assert not LoopSettings.from_dict({"case": "circle"}).fit_warm_start  # old runs
 
 
 def test_baselines_side_by_side_in_ray_train_the_agents_one_after_the_other_would(tmp_path):

@@ -394,6 +394,31 @@ def test_polish_finds_the_zero_error_hazards_bo_misses() -> None:
     assert balanced_mcr(polished.formula, ts) == polished.mcr
 
 
+def test_a_warm_start_from_an_earlier_fit_keeps_what_it_found() -> None:
+    """A fit to more labels that starts from the earlier fit is never worse on them than it,
+    where the same small search from scratch is far off (both without polish)."""
+    from cospec.mining.synthetic import HAZARD_CENTRES, hazard_template, hazard_truth, hazard_walks
+
+    ts = hazard_walks(400, seed=5)
+    true = hazard_truth(HAZARD_CENTRES)
+    b = {p: (-2.0, 2.0) for p in true}
+    earlier = {p: v + 0.02 for p, v in true.items()}  # what a fit to fewer labels had found
+    kw = dict(method="bo_blocks", budget=40, n_init=20, seed=0, version_space=False)
+    cold = fit(hazard_template(4), ts, b, **kw)
+    warm = fit(hazard_template(4), ts, b, starts=[earlier, true], **kw)
+    assert [h["phase"] for h in warm.history[:3]] == ["warm", "warm", "init"]
+    assert warm.history[1]["params"] == pytest.approx(true)
+    assert cold.mcr > 0.05 and warm.mcr == 0.0
+    assert parameter_error("hazards", warm.params, true)["mean_group_error"] < 0.03
+    assert len(warm.history) == len(cold.history) == 40  # within the same budget
+    for method in ("bo", "random"):
+        res = fit(hazard_template(4), ts, b, method=method, budget=12, n_init=6,
+                  version_space=False, starts=[true])  # fmt: skip
+        assert res.history[0]["phase"] == "warm" and res.mcr == 0.0
+    with pytest.raises(ConfigError, match=r"starts\[0\] lacks parameter"):
+        fit(hazard_template(4), ts, b, budget=4, starts=[{"cx1": 0.0}])
+
+
 def test_version_space_members_stay_inside_and_narrow_with_data() -> None:
     from cospec.mining import VersionSpaceSettings
 

@@ -83,7 +83,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    "the version space's centre), tight, margin, none (docs/mining.md)")  # fmt: skip
     q.add_argument("--paper-rules", action="store_true",
                    help="the paper's loop: --queries all --stop-rule paper, no gradient "
-                   "polish, the first of equally good fits")  # fmt: skip
+                   "polish, the first of equally good fits, every fit from scratch")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_device_option(p)
 
@@ -261,7 +261,10 @@ def query_overrides(args: argparse.Namespace) -> dict:
     return out
 
 
-PAPER_RULES = {"queries": "all", "stop_rule": "paper", "fit_polish": False, "fit_tiebreak": "none"}
+PAPER_RULES = {
+    "queries": "all", "stop_rule": "paper", "fit_polish": False, "fit_tiebreak": "none",
+    "fit_warm_start": False,
+}  # fmt: skip
 # the paper's rules a run option can contradict, and that option's name
 _PAPER_RULE_OPTIONS = {
     "queries": "--queries",

@@ -25,6 +25,7 @@ FIT_SEED = 1_000
 ROLLOUT_SEED = 2_000_003
 FINAL_SEED = 3_000_017
 POOL_SEED = 500_000  # episode-seed offset between the parts of a query pool
+WARM_MEMBERS = 15  # version-space members of the last fit that the next fit starts from
 
 
 def _fmt_alpha(alpha: float | None) -> str:
@@ -151,9 +152,27 @@ class Run:
             polish=s.fit_polish,
             tiebreak=s.fit_tiebreak,
             version_space=VersionSpaceSettings(tolerance=float(s.version_tolerance)),
+            starts=self.fit_starts(k),
         )
         result.save(path)
         return result
+
+    def fit_starts(self, k: int) -> list[dict[str, float]] | None:
+        """Where fit ``k`` starts besides its own design (``fit_warm_start``): fit k - 1 and the
+        first ``WARM_MEMBERS`` members of its version space. On the goal's 101 labels of one
+        run a cold fit ended at a rate of 0.017 and 0.55 off, this one at 0 and 0.075 off
+        (docs/mining.md)."""
+        from cospec.mining import FitResult
+
+        prev = self.rd.iteration(k - 1) / "fit.json"
+        if not self.settings.fit_warm_start or k < 2 or not prev.exists():
+            return None
+        last = FitResult.load(prev)
+        starts = [dict(last.params)]
+        if last.space is not None:
+            names = list(last.space.names)
+            starts += [dict(zip(names, map(float, m))) for m in last.space.members[:WARM_MEMBERS]]
+        return starts
 
     def train_agent(
         self,

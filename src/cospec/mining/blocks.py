@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from cospec.mining.bo import BORun, BOSettings, bo_minimize, initial_design
+from cospec.mining.bo import BORun, BOSettings, bo_minimize, initial_design, warm_points
 from cospec.mining.problem import select
 
 __all__ = ["block_bo_minimize"]
@@ -33,8 +33,12 @@ def block_bo_minimize(
     block_budget: int = 30,
     block_init: int = 20,
     progress: bool = False,
+    x0: np.ndarray | None = None,
 ) -> tuple[BORun, np.ndarray]:
     """Minimise ``objective`` ((m, k) -> (rates, tie-break scores, higher better)).
+
+    ``x0``: points evaluated first, within the ``n_init`` of the global design (phase "warm"):
+    an earlier fit that is still the best becomes the incumbent the blocks start from.
 
     Returns the run and all tie-break scores; the incumbent is chosen by :func:`select`.
     """
@@ -46,10 +50,13 @@ def block_bo_minimize(
     margins: list[np.ndarray] = []
 
     t0 = time.perf_counter()
-    X0 = lo + initial_design(min(n_init, budget), k, seed, s.design) * (hi - lo)
+    n0 = min(n_init, budget)
+    warm = warm_points(x0, lo, hi, n0)
+    X0 = np.vstack([warm, lo + initial_design(n0 - len(warm), k, seed, s.design) * (hi - lo)])
     y0, m0 = objective(X0)
     run.objective_s += time.perf_counter() - t0
-    run.X, run.y, run.phase = X0, np.asarray(y0, float), ["init"] * len(X0)
+    run.X, run.y = X0, np.asarray(y0, float)
+    run.phase = ["warm"] * len(warm) + ["init"] * (len(X0) - len(warm))
     margins.append(np.asarray(m0, float))
     best_i = select(y0, m0)
     inc_x, inc_y, inc_m = X0[best_i].copy(), float(y0[best_i]), float(m0[best_i])

@@ -47,6 +47,7 @@ __all__ = [
     "bo_minimize",
     "fit_gp",
     "initial_design",
+    "warm_points",
     "log_expected_improvement",
     "optimize_acquisition",
 ]
@@ -100,6 +101,16 @@ def initial_design(n: int, k: int, seed: int, design: str = "sobol") -> np.ndarr
     raise ValueError(f"design must be 'sobol' or 'random', got {design!r}")
 
 
+def warm_points(x0: np.ndarray | None, lo: np.ndarray, hi: np.ndarray, n: int) -> np.ndarray:
+    """At most ``n`` rows of ``x0`` ((j, k), or None), clipped into [lo, hi]."""
+    if x0 is None:
+        return np.zeros((0, lo.size))
+    x0 = np.atleast_2d(np.asarray(x0, dtype=np.float64))
+    if x0.shape[1] != lo.size:
+        raise ValueError(f"x0 has {x0.shape[1]} columns for {lo.size} parameters")
+    return np.clip(x0[: max(0, int(n))], lo, hi)
+
+
 def bo_minimize(
     objective: Callable[[np.ndarray], np.ndarray],
     lo: np.ndarray,
@@ -109,8 +120,12 @@ def bo_minimize(
     seed: int = 0,
     settings: BOSettings | None = None,
     progress: bool = False,
+    x0: np.ndarray | None = None,
 ) -> BORun:
-    """Minimise ``objective`` ((m, k) -> (m,)) over the box [lo, hi] with ``budget`` evaluations."""
+    """Minimise ``objective`` ((m, k) -> (m,)) over the box [lo, hi] with ``budget`` evaluations.
+
+    ``x0``: (j, k) points (e.g. an earlier fit) evaluated first, as part of the ``n_init``
+    points of the initial design (phase "warm")."""
     s = settings or BOSettings()
     lo = np.asarray(lo, dtype=np.float64)
     hi = np.asarray(hi, dtype=np.float64)
@@ -128,7 +143,11 @@ def bo_minimize(
         run.y = np.concatenate([run.y, y])
         run.phase.extend([phase] * len(y))
 
-    evaluate(initial_design(n_init, k, seed, s.design), "init")
+    warm = warm_points(x0, lo, hi, n_init)
+    if len(warm):
+        evaluate((warm - lo) / span, "warm")
+    if n_init > len(warm):
+        evaluate(initial_design(n_init - len(warm), k, seed, s.design), "init")
     n_steps = budget - n_init
     if n_steps <= 0:
         return run

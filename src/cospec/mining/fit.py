@@ -54,6 +54,19 @@ def check_bounds(
     return np.array(lo), np.array(hi)
 
 
+def _start_points(starts: Any, names: tuple[str, ...]) -> np.ndarray | None:
+    """``starts`` (parameter dicts) as an (m, k) array in ``names`` order; None for none."""
+    if not starts:
+        return None
+    rows = []
+    for i, point in enumerate(starts):
+        missing = [n for n in names if n not in point]
+        if missing:
+            raise ConfigError(f"starts[{i}] lacks parameter(s) {missing}")
+        rows.append([float(point[n]) for n in names])
+    return np.array(rows)
+
+
 def _as_formula(template: Any, signals: tuple[str, ...]) -> Any:
     from cospec import stl
 
@@ -82,6 +95,7 @@ def fit(
     shaping: str = "hinge",
     polish: PolishSettings | bool | None = None,
     version_space: VersionSpaceSettings | bool | None = True,
+    starts: Sequence[Mapping[str, float]] | None = None,
 ) -> FitResult:
     """Parameters of ``template`` minimising the balanced misclassification rate on the set.
 
@@ -101,7 +115,10 @@ def fit(
     rate), "none" searches the plain rate. ``polish``: after the search, descend a smoothed
     rate from its best points (:mod:`.polish`; True for the default settings; off by default,
     as in the paper). ``version_space``: sample the set of parameters within a tolerance of the
-    best rate (:mod:`.version_space`; on by default, False to skip).
+    best rate (:mod:`.version_space`; on by default, False to skip). ``starts``: parameter
+    dicts (an earlier fit, members of its version space) evaluated first, as part of the
+    initial design: a warm start, so that a fit to more labels is never worse on them than
+    the earlier fit it began from.
     """
     t_start = time.perf_counter()
     if not isinstance(traceset, TraceSet):
@@ -143,8 +160,9 @@ def fit(
 
     problem = Problem(formula, data, lo, hi, shaping=shaping, tiebreak=tiebreak)
     run = SEARCHES[method](
-        problem, budget, n_init, seed, settings or BOSettings(), groups=groups, progress=progress
-    )
+        problem, budget, n_init, seed, settings or BOSettings(), groups=groups, progress=progress,
+        x0=_start_points(starts, names),
+    )  # fmt: skip
     phase, timing = list(run.phase), dict(run.timing)
     if polish_s is not None:
         starts = distinct_best(problem, polish_s.starts)

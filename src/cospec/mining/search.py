@@ -1,7 +1,7 @@
 """The fit's search methods by name; each returns the same :class:`SearchRun`.
 
 A search function has the signature ``(problem, budget, n_init, seed, settings, groups,
-progress) -> SearchRun`` and evaluates every candidate through ``problem.evaluate`` (or
+progress, x0) -> SearchRun`` (``x0``: points to evaluate first, within ``n_init``) and evaluates every candidate through ``problem.evaluate`` (or
 ``problem.scored``), which keeps the log the result is chosen from. Add a method by adding a
 function to :data:`SEARCHES`.
 """
@@ -15,7 +15,7 @@ import numpy as np
 
 from cospec.errors import ConfigError
 from cospec.mining.blocks import block_bo_minimize
-from cospec.mining.bo import BORun, BOSettings, bo_minimize, initial_design
+from cospec.mining.bo import BORun, BOSettings, bo_minimize, initial_design, warm_points
 from cospec.mining.metrics import groups_by_index
 from cospec.mining.problem import Problem, SearchRun
 
@@ -34,11 +34,12 @@ def _timing(run: BORun) -> dict[str, float]:
 def search_bo(
     problem: Problem, budget: int, n_init: int, seed: int, settings: BOSettings,
     groups: Sequence[Sequence[str]] | None = None, progress: bool = False,
+    x0: np.ndarray | None = None,
 ) -> SearchRun:  # fmt: skip
     """The paper's: GP + expected improvement over all parameters (:func:`.bo.bo_minimize`)."""
     run = bo_minimize(
         problem.evaluate, problem.lo, problem.hi, budget, n_init, seed=seed, settings=settings,
-        progress=progress,
+        progress=progress, x0=x0,
     )  # fmt: skip
     return SearchRun(phase=list(run.phase), timing=_timing(run))
 
@@ -46,12 +47,13 @@ def search_bo(
 def search_bo_blocks(
     problem: Problem, budget: int, n_init: int, seed: int, settings: BOSettings,
     groups: Sequence[Sequence[str]] | None = None, progress: bool = False,
+    x0: np.ndarray | None = None,
 ) -> SearchRun:  # fmt: skip
     """GP + EI on one group of parameters at a time (:func:`.blocks.block_bo_minimize`)."""
     blocks = parameter_blocks(problem.names, groups)
     run, _ = block_bo_minimize(
         problem.scored, problem.lo, problem.hi, blocks, budget, n_init, seed=seed,
-        settings=settings, progress=progress,
+        settings=settings, progress=progress, x0=x0,
     )  # fmt: skip
     return SearchRun(phase=list(run.phase), timing=_timing(run))
 
@@ -59,13 +61,16 @@ def search_bo_blocks(
 def search_random(
     problem: Problem, budget: int, n_init: int, seed: int, settings: BOSettings,
     groups: Sequence[Sequence[str]] | None = None, progress: bool = False,
+    x0: np.ndarray | None = None,
 ) -> SearchRun:  # fmt: skip
-    """``budget`` uniform random points in one batch (a baseline)."""
+    """``budget`` uniform random points in one batch (a baseline), ``x0``'s first."""
     t0 = time.perf_counter()
-    X = problem.lo + initial_design(budget, problem.k, seed, "random") * (problem.hi - problem.lo)
-    problem.evaluate(X)
+    warm = warm_points(x0, problem.lo, problem.hi, budget)
+    U = initial_design(budget - len(warm), problem.k, seed, "random")
+    problem.evaluate(np.vstack([warm, problem.lo + U * (problem.hi - problem.lo)]))
     timing = {"objective_s": time.perf_counter() - t0, "model_s": 0.0, "gp_fit_s": 0.0}
-    return SearchRun(phase=["random"] * budget, timing={**timing, "gp_fits": 0})
+    phase = ["warm"] * len(warm) + ["random"] * (budget - len(warm))
+    return SearchRun(phase=phase, timing={**timing, "gp_fits": 0})
 
 
 SearchFn = Callable[..., SearchRun]
