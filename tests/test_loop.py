@@ -306,7 +306,8 @@ def test_iterations_that_ask_queries_label_no_alpha_sample(tmp_path):
     Iteration 1 asks 2 queries; iteration 2 has room for 2 labels only, all of them alpha's."""
     out = tmp_path / "run"
     s = dict(alpha_sample=2, n_queries=2, pool_factor=2, pool_noise=[0.5], max_iterations=3,
-             stop_width=1e-9, label_budget=6 + 2 + 2, initial_traces=_wide_initial(tmp_path))  # fmt: skip
+             stop_width=1e-9, label_budget=6 + 2 + 2, initial_traces=_wide_initial(tmp_path),
+             fit_warm_start=True)  # fmt: skip
     summary = run(tiny_settings(**s), out, labeler=CountingLabeler(), progress=False,
                   log=lambda m: None)  # fmt: skip
     rd = RunDir(out)
@@ -327,14 +328,14 @@ def test_iterations_that_ask_queries_label_no_alpha_sample(tmp_path):
     assert LoopSettings.from_dict({"case": "halfcheetah_velocity"}).alpha_always  # old runs
     paper = tiny_settings(**PAPER_RULES)
     assert paper.alpha_always and not tiny_settings().alpha_always
-    # each fit after the first starts from the one before and members of its version space
+    # fit_warm_start: each fit after the first starts from the one before and members of its
+    # version space
     fits = [json.loads((rd.iteration(k) / "fit.json").read_text()) for k in (1, 2, 3)]
     assert "warm" not in {h["phase"] for h in fits[0]["history"]}
     for before, after in zip(fits, fits[1:]):
         warm = [h for h in after["history"] if h["phase"] == "warm"]
         assert 2 <= len(warm) <= 16 and warm[0]["params"] == before["params"]
-    assert not paper.fit_warm_start and tiny_settings().fit_warm_start
-    assert not LoopSettings.from_dict({"case": "circle"}).fit_warm_start  # old runs
+    assert not paper.fit_warm_start and not tiny_settings().fit_warm_start  # off by default
 
 
 def test_baselines_side_by_side_in_ray_train_the_agents_one_after_the_other_would(tmp_path):

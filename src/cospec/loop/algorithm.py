@@ -159,9 +159,8 @@ class Run:
 
     def fit_starts(self, k: int) -> list[dict[str, float]] | None:
         """Where fit ``k`` starts besides its own design (``fit_warm_start``): fit k - 1 and the
-        first ``WARM_MEMBERS`` members of its version space. On one goal run's 101 labels,
-        three fit seeds each: warm 0.075 / 0.38 / 0.17 off (rate 0 twice), cold 0.55 / 0.09 /
-        0.41 (rate 0 once; docs/mining.md)."""
+        first ``WARM_MEMBERS`` members of its version space (off by default: on the goal it
+        reached rate 0 more often but did not land closer; docs/mining.md)."""
         from cospec.mining import FitResult
 
         prev = self.rd.iteration(k - 1) / "fit.json"

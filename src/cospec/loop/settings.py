@@ -44,8 +44,8 @@ class LoopSettings:
     fit_n_init: int = 50  # of which initial Sobol points
     fit_method: str = "bo"  # upper-level optimiser: bo (the paper's GP + EI) | bo_blocks | random
     fit_polish: bool = True  # after BO, a gradient polish of a smoothed rate (False: the paper's)
-    fit_warm_start: bool = True  # each fit also starts from the last one and members of its
-    # version space (False: every fit from scratch, the paper's)
+    fit_warm_start: bool = False  # each fit also starts from the last one and members of its
+    # version space (False: every fit from scratch, the paper's; measured in docs/mining.md)
     fit_tiebreak: str = "centre"  # among equally good fits: centre (of the version space) | tight
     # (hug the safe traces) | margin | none (the first found, the paper's); docs/mining.md
     version_tolerance: float = 0.0  # version space: parameters within this rate of the best
@@ -174,8 +174,7 @@ class LoopSettings:
         rules (label all rollouts, stop on alpha, no polish), one written before the fit's
         tie-break was a setting keeps the rule it ran with ("tight"), one written before the
         pool's noise was held keeps independent draws, one written before the alpha sample
-        could be left out keeps it in every iteration, one written before fits were warm
-        started fits each from scratch, so a run resumes as it began."""
+        could be left out keeps it in every iteration, so a run resumes as it began."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -188,8 +187,6 @@ class LoopSettings:
             data = {"pool_noise_hold": 1, **data}
         if "alpha_every_iteration" not in data:
             data = {"alpha_every_iteration": True, **data}
-        if "fit_warm_start" not in data:
-            data = {"fit_warm_start": False, **data}
         return cls(**data)
 
     @property
