@@ -219,8 +219,8 @@ _FIXED_ON_RESUME = {
     "checkpoint_every": "--checkpoint-every", "animate_every": "--animate",
     "initial_traces": "--initial-traces", "queries": "--queries", "n_queries": "--n-queries",
     "alpha_sample": "--alpha-sample", "alpha_every_iteration": "--alpha-every-iteration",
-    "pool_factor": "--pool-factor", "pool_steer": "--pool-steer", "stop_rule": "--stop-rule", "stop_width": "--stop-width",
-    "fit_tiebreak": "--tiebreak",
+    "pool_factor": "--pool-factor", "pool_steer": "--pool-steer", "stop_rule": "--stop-rule",
+    "stop_width": "--stop-width", "fit_tiebreak": "--tiebreak",
 }  # fmt: skip
 
 
