@@ -25,8 +25,10 @@ def place_goal(root: Any, goal: Any, case: Any = None) -> Any:
     task = getattr(root, "task", None)
     layout = getattr(getattr(task, "world_info", None), "layout", None)
     if task is None or not hasattr(task, "goal") or not layout or "goal" not in layout:
-        name = getattr(case, "name", None) or getattr(root, "spec", None) or type(root).__name__
-        raise ConfigError(f"case {name!r}: its env has no goal to place (pool_steer needs one)")
+        raise ConfigError(
+            f"case {getattr(case, 'name', None)!r}: its env has no goal to place "
+            "(pool_steer needs one)"
+        )
     pos = np.asarray(goal, dtype=np.float64).reshape(-1)
     if pos.shape != (2,) or not np.all(np.isfinite(pos)):
         raise ConfigError(f"goal must be two finite numbers (x, y), got {goal!r}")

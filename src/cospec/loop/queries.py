@@ -90,8 +90,8 @@ def steer_targets(
     something unsafe lies there. Points are a ``grid`` x ``grid`` lattice over ``xlim`` x
     ``ylim``, taken greedily by score, at least ``spacing`` apart; points no member disputes are
     never taken, nor points within ``clearance`` of the fitted formula's violations (where a
-    shielded policy could not go: its shield keeps a margin from them). Each entry: ``x``, ``y`` and ``score`` (the share of members that see a
-    violation there)."""
+    shielded policy could not go: its shield keeps a margin from them). Each entry: ``x``,
+    ``y`` and ``score`` (the share of members that see a violation there)."""
     if space is None or not len(space.members) or n <= 0:
         return []
     if tuple(signals[:2]) != ("x", "y"):

@@ -140,7 +140,7 @@ def _run_episodes(
                 shots.append(env.render())
             # a steered rollout ends at its goal: its trace is the way there, so its label
             # speaks of that way alone
-            done = bool(terminated or truncated or (options and info.get("goal_met")))
+            done = bool(terminated or truncated or (goals is not None and info.get("goal_met")))
         signals_per_ep.append(np.stack(sig))
         returns.append(ret)
         lengths.append(t)
