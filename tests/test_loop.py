@@ -71,6 +71,11 @@ def test_settings_errors_name_the_field():
         tiny_settings(fit_n_init=50)
     with pytest.raises(ConfigError, match="unknown run setting.*colour"):
         LoopSettings.from_dict({"case": "circle", "colour": 1})
+    with pytest.raises(ConfigError, match="final_policy"):
+        tiny_settings(final_policy="best")
+    # a run written before the final policy was chosen resumes handing back its last one
+    assert LoopSettings.from_dict({"case": "circle"}).final_policy == "last"
+    assert tiny_settings().final_policy == "last_safe"
 
 
 def test_output_directory_must_be_new_or_resumed(tmp_path):
@@ -229,6 +234,39 @@ def test_a_finished_run_goes_on_when_resumed_with_more_iterations(tmp_path):
     assert json.loads((RunDir(out).final / "ours.json").read_text())["train_steps"] == 1_800
     assert json.loads(RunDir(out).settings.read_text())["max_iterations"] == 2
     assert any("max_iterations 1 -> 2" in m for m in logs)
+
+
+def test_a_finished_run_hands_back_the_policy_its_rule_picks_and_re_chooses_on_resume(tmp_path):
+    """last_safe judges each iteration's own rollouts by the final fit; resuming with another
+    rule re-chooses without training, and rolls the newly chosen policy out (iterations trained
+    from scratch have equal step counts: the cached evaluation is told apart by iteration)."""
+    from cospec.loop.choice import choose_policy
+    from cospec.mining.objective import robustness_matrix
+
+    out, logs = tmp_path / "run", []
+    settings = tiny_settings(**{**PAPER_RULES, "final_policy": "last_safe"}, baselines=False,
+                             warm_start=False)  # fmt: skip
+    first = run(settings, out, labeler=CountingLabeler(), progress=False, log=logs.append)
+    rd, judged = RunDir(out), first["policy_per_iteration"]
+    assert [j["iteration"] for j in judged] == [1, 2] and first["iterations"] == 2
+    learned = parse(first["learned_formula"], first["signals"])
+    for j in judged:  # the share of the iteration's own rollouts the final fit calls safe
+        own = TraceSet.load(rd.iteration(j["iteration"]) / "rollouts.npz")
+        assert j["rollouts"] == len(own) == 3
+        assert j["judged_safe"] == pytest.approx(np.mean(robustness_matrix(learned, own) > 0))
+    k = choose_policy(judged, settings.delta, "last_safe")[0]
+    ours = json.loads((rd.final / "ours.json").read_text())
+    assert first["policy_iteration"] == ours["iteration"] == k
+    assert first["policy_rule"] == "last_safe"
+    assert f"iteration {k}" in first["policy_reason"]
+    settings.final_policy = "last"
+    again = run(settings, out, resume=True, labeler=CountingLabeler(), progress=False,
+                log=logs.append)  # fmt: skip
+    assert again["policy_iteration"] == 2 and again["policy_rule"] == "last"
+    assert json.loads((rd.final / "ours.json").read_text())["iteration"] == 2
+    assert again["labels_used"] == first["labels_used"]  # nothing asked, nothing trained
+    assert any("final_policy last_safe -> last" in m for m in logs)
+    assert "policy" in (rd.root / "report" / "tables.md").read_text()
 
 
 @pytest.mark.slow

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from cospec.cli.train_cmd import add_device_option
 from cospec.errors import ConfigError
+from cospec.loop.choice import POLICY_RULES
 from cospec.loop.queries import format_alpha
 from cospec.mining.problem import TIEBREAKS
 
@@ -81,9 +82,14 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     q.add_argument("--tiebreak", choices=TIEBREAKS, default=None, dest="fit_tiebreak",
                    help="which of equally good fits the loop trains under: centre (default; "
                    "the version space's centre), tight, margin, none (docs/mining.md)")  # fmt: skip
+    q.add_argument("--final-policy", choices=POLICY_RULES, default=None,
+                   help="which iteration's policy the run hands back: last_safe (default; the "
+                   "latest whose own rollouts the final fit judges >= delta safe) or last (the "
+                   "paper's); with --resume, a finished run re-chooses")  # fmt: skip
     q.add_argument("--paper-rules", action="store_true",
                    help="the paper's loop: --queries all --stop-rule paper, no gradient "
-                   "polish, the first of equally good fits, every fit from scratch")  # fmt: skip
+                   "polish, the first of equally good fits, every fit from scratch, the last "
+                   "iteration's policy")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_device_option(p)
 
@@ -186,7 +192,8 @@ def run_command(args: argparse.Namespace) -> int:
             settings.rl_overrides["device"] = args.device  # and the machine it runs on
         if args.baselines is not None:
             settings.baselines = args.baselines  # ours' loop is the same either way
-        for name in ("max_iterations", "label_budget"):  # a finished run goes on
+        # a finished run goes on, or hands back the policy another rule picks
+        for name in ("max_iterations", "label_budget", "final_policy"):
             if getattr(args, name) is not None:
                 setattr(settings, name, getattr(args, name))
         settings.validate()
@@ -232,8 +239,8 @@ def refuse_fixed_options(args: argparse.Namespace) -> None:
     if given:
         raise ConfigError(
             f"{given[0]} does not apply with --resume: a run keeps the settings it began with "
-            "(settings.json); --resume takes --labeler, --device, --baselines, --max-iterations "
-            "and --label-budget"
+            "(settings.json); --resume takes --labeler, --device, --baselines, --max-iterations, "
+            "--label-budget and --final-policy"
         )
 
 
@@ -250,6 +257,7 @@ def query_overrides(args: argparse.Namespace) -> dict:
         "stop_width": args.stop_width,
         "label_budget": args.label_budget,
         "fit_tiebreak": args.fit_tiebreak,
+        "final_policy": args.final_policy,
     }
     if args.paper_rules:
         clash = [
@@ -263,13 +271,14 @@ def query_overrides(args: argparse.Namespace) -> dict:
 
 PAPER_RULES = {
     "queries": "all", "stop_rule": "paper", "fit_polish": False, "fit_tiebreak": "none",
-    "fit_warm_start": False,
+    "fit_warm_start": False, "final_policy": "last",
 }  # fmt: skip
 # the paper's rules a run option can contradict, and that option's name
 _PAPER_RULE_OPTIONS = {
     "queries": "--queries",
     "stop_rule": "--stop-rule",
     "fit_tiebreak": "--tiebreak",
+    "final_policy": "--final-policy",
 }
 
 
@@ -306,6 +315,8 @@ def print_result(summary: dict, out: Path) -> None:
         )
     if summary.get("stopped_because"):
         print(f"stopped because: {summary['stopped_because']} ({summary['stop_reason']})")
+    if summary.get("policy_reason"):
+        print(f"ours: {summary['policy_reason']}")
     for name, m in summary["methods"].items():
         sf = "n/a" if m["safe_fraction"] is None else f"{100 * m['safe_fraction']:.0f}%"
         cost = "n/a" if m["episode_cost"] is None else f"{m['episode_cost']:.2f}"

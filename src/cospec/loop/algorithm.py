@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from cospec.errors import ConfigError
+from cospec.loop.choice import choose_policy, judge_iterations
 from cospec.loop.queries import format_alpha, pool_plan, select_queries, steer_targets
 from cospec.loop.rundir import RunDir, read_json, write_json
 from cospec.loop.settings import LoopSettings
@@ -602,16 +603,20 @@ class Run:
         finally:
             tasks.close()
 
-    def final_evaluation(self, method: str, agent, learned) -> dict[str, Any]:
-        """Rollouts of a final policy: return, cost under the true formula, safe fraction."""
+    def final_evaluation(self, method: str, agent, learned, iteration: int | None = None):
+        """Rollouts of a final policy: return, cost under the true formula, safe fraction.
+
+        ``iteration``: the loop iteration ours' policy comes from (None for a baseline)."""
         path = self.rd.final / f"{method}.npz"
         info_path = self.rd.final / f"{method}.json"
         if path.exists() and info_path.exists():
             info = read_json(info_path)
-            if info.get("train_steps") == int(agent.total_steps):
+            same_policy = info.get("iteration", iteration) == iteration
+            if info.get("train_steps") == int(agent.total_steps) and same_policy:
                 return info
             # the run went on after this evaluation (resumed with more iterations, or a
-            # baseline trained to ours' new step count): roll the policy it hands back out again
+            # baseline trained to ours' new step count), or hands back another iteration's
+            # policy: roll the policy it hands back out again
         formulas = {"learned": learned}
         if self.true_formula is not None:
             formulas["true"] = self.true_formula
@@ -626,8 +631,9 @@ class Run:
             "episode_cost_learned": float(np.mean(res.costs["learned"])),
             "episodes": len(res.returns),
             "train_steps": int(agent.total_steps),
+            "iteration": iteration,
             "lambda_final": float(agent.lam),
-            "lambda_max": self._lambda_max(method),
+            "lambda_max": self._lambda_max(method, iteration),
         }
         if self.true_formula is not None:
             from cospec.envs import oracle_labels
@@ -643,14 +649,18 @@ class Run:
         write_json(info_path, info)
         return info
 
-    def _lambda_max(self, method: str) -> float | None:
-        """The largest multiplier logged while training ``method`` (None for plain TD3)."""
+    def _lambda_max(self, method: str, iteration: int | None = None) -> float | None:
+        """The largest multiplier logged while training ``method`` (None for plain TD3); for
+        ours, over the trainings up to ``iteration``'s (all where None)."""
         import csv
 
         if method == "baseline_unconstrained":
             return None
         if method == "ours":
-            dirs = [self.rd.iteration(k) / "train" for k in self.rd.completed_iterations()]
+            done = self.rd.completed_iterations()
+            dirs = [
+                self.rd.iteration(k) / "train" for k in done if iteration is None or k <= iteration
+            ]
         else:
             dirs = [self.rd.baseline(method.removeprefix("baseline_")) / "train"]
         values = []
@@ -690,7 +700,8 @@ def run(
 
     ``resume``: the run's stored settings apply; of ``settings`` (may be None) only the
     labeller, the device, whether the baselines train, ``max_iterations`` and ``label_budget``
-    are taken over (the last two extend a finished run: its later iterations follow on).
+    (these two extend a finished run: its later iterations follow on) and ``final_policy`` (a
+    finished run hands back the policy the new rule picks) are taken over.
 
     ``baseline_workers`` > 1: the two baselines train side by side as Ray tasks (the same
     agents as one after the other; a machine setting, not part of the run's settings)."""
@@ -709,7 +720,8 @@ def run(
             stored.baselines = settings.baselines
             write_json(rd.settings, stored.to_dict())
             log(f"baselines {'on' if stored.baselines else 'off'} for this run from now on")
-        for name in ("max_iterations", "label_budget"):  # how far the loop goes, not how
+        # how far the loop goes and which of its policies it hands back, not how it runs
+        for name in ("max_iterations", "label_budget", "final_policy"):
             before = getattr(stored, name)
             if settings is not None and getattr(settings, name) != before:
                 setattr(stored, name, getattr(settings, name))
@@ -758,13 +770,18 @@ def _loop_then_baselines(r: Run, settings: LoopSettings, rd: RunDir, log, baseli
     # a fit to every label, the last iteration's included
     final_fit = r.fit(k + 1, dataset) if settings.stop_rule == "spec" else r.fit(k, dataset)
     learned = final_fit.formula
-    ours = Agent.load(rd.iteration(k) / "agent.pt", device=r.rl_config.device)
-    evals = {"ours": r.final_evaluation("ours", ours, learned)}
-    budget = settings.baseline_steps or int(ours.total_steps)
+    judged = judge_iterations(rd, records, learned)
+    chosen, why = choose_policy(judged, settings.delta, settings.final_policy)
+    log(f"handing back {why}")
+    ours = Agent.load(rd.iteration(chosen) / "agent.pt", device=r.rl_config.device)
+    evals = {"ours": r.final_evaluation("ours", ours, learned, iteration=chosen)}
+    # the baselines get the steps ours' loop trained for, whichever policy it hands back
+    budget = settings.baseline_steps or int(records[-1]["agent_steps"])
     for kind, agent in r.baselines(budget, workers=baseline_workers, ahead=ahead).items():
         evals[f"baseline_{kind}"] = r.final_evaluation(f"baseline_{kind}", agent, learned)
     mcr = r.held_out_mcr(learned)
-    summary = build_summary(r, records, evals, mcr, (code, reason), dataset, final_fit)
+    choice = {"iteration": chosen, "rule": settings.final_policy, "reason": why, "judged": judged}
+    summary = build_summary(r, records, evals, mcr, (code, reason), dataset, final_fit, choice)
     write_json(rd.summary, summary)
     try:
         from cospec.report import write_report

@@ -8,6 +8,7 @@ from typing import Any
 
 from cospec.envs.case import FIT_METHODS, PRESET_NAMES
 from cospec.errors import ConfigError
+from cospec.loop.choice import POLICY_RULES
 from cospec.loop.queries import QUERY_RULES, STOP_RULES
 from cospec.mining.problem import TIEBREAKS
 
@@ -71,6 +72,9 @@ class LoopSettings:
     label_budget: int | None = None  # spec: stop once this many labels (initial included) exist
     settle_patience: int = 2  # spec: stop after this many safe iterations in a row whose pools
     #   held no rollout the version space disagreed on (0: never stop for that)
+    final_policy: str = "last_safe"  # which iteration's policy the run hands back: last_safe
+    #   (the latest whose own rollouts the final fit judges >= delta safe; else the safest;
+    #   loop.choice) | last (the paper's)
     eval_episodes: int = 50  # final rollouts per method for return, cost and safe fraction
     animate_every: int = 0  # >0: render every n-th step of each rollout into a GIF for labellers
     rl_overrides: dict[str, Any] = field(default_factory=dict)  # TD3Config fields to change
@@ -128,6 +132,10 @@ class LoopSettings:
             raise ConfigError(
                 f"stop_rule must be one of {', '.join(STOP_RULES)}, got {self.stop_rule!r}"
             )
+        if self.final_policy not in POLICY_RULES:
+            raise ConfigError(
+                f"final_policy must be one of {', '.join(POLICY_RULES)}, got {self.final_policy!r}"
+            )
         if not isinstance(self.pool_noise, (list, tuple)) or not all(
             isinstance(x, (int, float)) and x >= 0 for x in self.pool_noise
         ):
@@ -174,7 +182,8 @@ class LoopSettings:
         rules (label all rollouts, stop on alpha, no polish), one written before the fit's
         tie-break was a setting keeps the rule it ran with ("tight"), one written before the
         pool's noise was held keeps independent draws, one written before the alpha sample
-        could be left out keeps it in every iteration, so a run resumes as it began."""
+        could be left out keeps it in every iteration, one written before the final policy was
+        chosen hands back the last, so a run resumes as it began."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -187,6 +196,8 @@ class LoopSettings:
             data = {"pool_noise_hold": 1, **data}
         if "alpha_every_iteration" not in data:
             data = {"alpha_every_iteration": True, **data}
+        if "final_policy" not in data:
+            data = {"final_policy": "last", **data}
         return cls(**data)
 
     @property

@@ -9,17 +9,18 @@ SCHEMA_VERSION = 2
 METHOD_KEYS = ("episode_return", "episode_cost", "safe_fraction")
 
 
-def build_summary(run, records, evals, mcr, stopped, dataset, final_fit) -> dict[str, Any]:
+def build_summary(run, records, evals, mcr, stopped, dataset, final_fit, choice) -> dict[str, Any]:
     """Gather a finished run's numbers into one JSON-ready dict.
 
     ``stopped``: (code, sentence) of the stop rule; ``final_fit``: the fit the learned
-    specification comes from.
+    specification comes from; ``choice``: which iteration's policy is handed back (``iteration``,
+    ``rule``, ``reason``, ``judged``: loop.choice.judge_iterations).
     """
     from cospec.mining import parameter_error
 
     s, case = run.settings, run.case
     code, reason = stopped
-    last = records[-1]
+    handed = next(r for r in records if r["iteration"] == choice["iteration"])
     learned_params = dict(final_fit.params)
     true_params = dict(case.true_params) if case.true_params else None
     error = None
@@ -67,7 +68,11 @@ def build_summary(run, records, evals, mcr, stopped, dataset, final_fit) -> dict
         "labels_per_iteration": [r.get("labels_this_iteration", r["n_rollouts"]) for r in records],
         "rollout_env_steps": int(sum(r.get("rollout_env_steps", 0) for r in records)),
         "env_steps_total": int(sum(r["train_steps"] for r in records)),
-        "env_steps_final_policy": int(last["agent_steps"]),
+        "env_steps_final_policy": int(handed["agent_steps"]),
+        "policy_iteration": choice["iteration"],
+        "policy_rule": choice["rule"],
+        "policy_reason": choice["reason"],
+        "policy_per_iteration": choice["judged"],
         "wall_time_s": float(wall),
         "learned_params": learned_params,
         "true_params": true_params,

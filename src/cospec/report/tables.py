@@ -62,6 +62,15 @@ def tables_markdown(s: dict[str, Any]) -> str:
                          _num(v.get("train_steps")), _num(v.get("lambda_max"), 2)])  # fmt: skip
     header = ["method", "return J_R", "cost J_C (true STL)", "safe rollouts %", "env steps"]
     parts.append(table(header + ["max lambda"], rows))
+    if s.get("policy_reason"):
+        parts += ["", f"Ours hands back {s['policy_reason']} (rule `{s['policy_rule']}`)."]
+        judged = s.get("policy_per_iteration") or []
+        if len(judged) > 1:
+            rows = [[j["iteration"], _num(j["agent_steps"]), _num(j["mean_return"], 2),
+                     _num(100 * j["judged_safe"], 0)] for j in judged]  # fmt: skip
+            header = ["iteration", "env steps", "return of its own rollouts",
+                      "judged safe by the final fit %"]  # fmt: skip
+            parts += ["", table(header, rows)]
     parts += ["", "## Misclassification rate on held-out rollouts", ""]
     held = s.get("held_out") or {}
     parts.append(
