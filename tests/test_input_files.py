@@ -104,6 +104,8 @@ def test_resume_refuses_an_option_the_run_would_ignore(tmp_path, capsys):
         assert "--max-iterations" in line
     line = error_line(capsys, ["run", "--resume", run, "--max-iterations", "0"])
     assert "max_iterations must be a positive integer" in line
+    line = error_line(capsys, ["run", "circle", "--paper-rules", "--final-policy", "last_safe"])
+    assert line == "cospec: error: --paper-rules contradicts --final-policy", line
 
 
 def test_a_damaged_checkpoint(tmp_path, capsys):
