@@ -9,9 +9,8 @@ trainings did: the final fit is made from every label, the last iteration's incl
 placed goal) by that final specification and hands back the latest policy judged at least
 ``delta`` safe; where none is, the one judged safest. While the last iteration's policy passes,
 that is the paper's answer. The judgement costs no labels and no env steps: the rollouts are
-those the iteration already made. (Measured against taking the highest return among the
-iterations judged safe enough, in docs/run-directory.md: that traded cost for returns within
-noise of each other.)
+those the iteration already made. (Taking the highest return among the iterations judged safe
+enough instead traded cost for returns within noise of each other: docs/run-directory.md.)
 """
 
 from __future__ import annotations
