@@ -3,7 +3,8 @@
 Both loops run on the same case, preset and seeds with the oracle labeller:
 
 - ``paper``: every rollout labelled (``queries="all"``), stop on alpha >= delta
-  (``stop_rule="paper"``), BO alone (``fit_polish=False``): Algorithm 1 as published;
+  (``stop_rule="paper"``), BO alone (``fit_polish=False``), the last iteration's policy
+  (``final_policy="last"``): Algorithm 1 as published;
 - ``cospec``: the defaults: version-space queries from a pool plus a random alpha sample, stop
   on alpha >= delta and a narrow version space (or the label budget), BO + gradient polish.
 
@@ -30,7 +31,7 @@ from typing import Any
 import numpy as np
 
 LOOPS = {
-    "paper": {"queries": "all", "stop_rule": "paper", "fit_polish": False},
+    "paper": {"queries": "all", "stop_rule": "paper", "fit_polish": False, "final_policy": "last"},
     "cospec": {},
 }
 TARGETS = {  # labels (initial 20 included), error, held-out MCR: the table
