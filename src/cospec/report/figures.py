@@ -109,12 +109,20 @@ def safe_bars(run_dir: Path, out: Path) -> Path:
 
 
 def alpha_curve(run_dir: Path, out: Path) -> Path:
-    """alpha and mean return of the rollouts per outer iteration."""
+    """alpha and mean return of the rollouts per outer iteration; with them the share of each
+    iteration's own rollouts the final fit calls safe and the iteration whose policy is handed
+    back."""
     s = summary(run_dir)
     k = list(range(1, len(s["alpha_per_iteration"]) + 1))
     fig, ax = plt.subplots(figsize=(6, 4))
     alpha = [float("nan") if a is None else a for a in s["alpha_per_iteration"]]  # None: not asked
     ax.plot(k, alpha, "o-", color=COLORS["ours"], label="alpha (safe fraction)")
+    judged = s.get("policy_per_iteration") or []
+    if judged:  # how safe the final fit judges each iteration's own rollouts, and the one chosen
+        ax.plot([j["iteration"] for j in judged], [j["judged_safe"] for j in judged], "^--",
+                color="#2ca02c", label="judged safe by the final fit")  # fmt: skip
+        ax.axvline(s["policy_iteration"], color="#2ca02c", lw=6, alpha=0.2,
+                   label=f"policy handed back (iteration {s['policy_iteration']})")  # fmt: skip
     ax.axhline(s["delta"], color="0.4", ls="--", lw=1, label="delta")
     ax.set_ylim(-0.05, 1.05)
     ax.set_xlabel("outer iteration")
@@ -124,7 +132,7 @@ def alpha_curve(run_dir: Path, out: Path) -> Path:
     ax2.set_ylabel("mean return of the rollouts")
     lines = ax.get_legend_handles_labels()
     lines2 = ax2.get_legend_handles_labels()
-    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="lower right")
+    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="best")
     ax.set_title("Outer loop: safe fraction and return per iteration")
     return _save(fig, out / "alpha_per_iteration.png")
 
