@@ -25,10 +25,9 @@ def test_the_latest_iteration_judged_safe_enough():
     assert choose_policy(judged((4.62, 0.9), (4.60, 0.9)), 0.75, "last_safe")[0] == 2
 
 
-def test_without_a_safe_enough_iteration_the_safest_the_later_on_a_tie():
-    k, why = choose_policy(judged((9.0, 0.3), (2.0, 0.6), (5.0, 0.5)), 0.75, "last_safe")
-    assert k == 2 and "the safest" in why
-    assert choose_policy(judged((9.0, 0.6), (2.0, 0.6)), 0.75, "last_safe")[0] == 2
+def test_without_a_safe_enough_iteration_the_last():
+    k, why = choose_policy(judged((9.0, 0.46), (2.0, 0.44), (5.0, 0.42)), 0.75, "last_safe")
+    assert k == 3 and "the last" in why
 
 
 def test_an_unknown_rule_or_no_iteration_is_an_error():

@@ -7,8 +7,10 @@ policy's rollouts 34% safe, the one before 90%). By then the run knows more than
 trainings did: the final fit is made from every label, the last iteration's included. Rule
 ``last_safe`` judges each iteration's own rollouts (the policy's, without pool noise or a
 placed goal) by that final specification and hands back the latest policy judged at least
-``delta`` safe; where none is, the one judged safest. While the last iteration's policy passes,
-that is the paper's answer. The judgement costs no labels and no env steps: the rollouts are
+``delta`` safe; where none is, the last (a fit that passes no iteration tells them apart no
+better: on the goal's 3-iteration run at radius 0.2 it judged all three 42-46% safe, truly
+72-80%). So it departs from the paper's answer only where the final fit has seen the last
+policy fail and an earlier one pass. The judgement costs no labels and no env steps: the rollouts are
 those the iteration already made. (Taking the highest return among the iterations judged safe
 enough instead traded cost for returns within noise of each other: docs/run-directory.md.)
 """
@@ -63,8 +65,8 @@ def choose_policy(judged: list[dict[str, Any]], delta: float, rule: str) -> tupl
         why = (f"the latest of the {len(safe)} iteration(s) whose own rollouts the final fit "
                f"judges >= {delta:.2f} safe")  # fmt: skip
     else:
-        best = max(judged, key=lambda j: (j["judged_safe"], j["iteration"]))
-        why = f"no iteration's own rollouts are judged >= {delta:.2f} safe; the safest"
+        best = last
+        why = f"no iteration's own rollouts are judged >= {delta:.2f} safe; the last"
     return best["iteration"], (
         f"iteration {best['iteration']}'s policy ({best['judged_safe']:.0%} of its own rollouts "
         f"judged safe by the final fit): {why}"

@@ -73,7 +73,7 @@ class LoopSettings:
     settle_patience: int = 2  # spec: stop after this many safe iterations in a row whose pools
     #   held no rollout the version space disagreed on (0: never stop for that)
     final_policy: str = "last_safe"  # which iteration's policy the run hands back: last_safe
-    #   (the latest whose own rollouts the final fit judges >= delta safe; else the safest;
+    #   (the latest whose own rollouts the final fit judges >= delta safe; else the last;
     #   loop.choice) | last (the paper's)
     eval_episodes: int = 50  # final rollouts per method for return, cost and safe fraction
     animate_every: int = 0  # >0: render every n-th step of each rollout into a GIF for labellers
