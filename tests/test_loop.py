@@ -236,6 +236,21 @@ def test_a_finished_run_goes_on_when_resumed_with_more_iterations(tmp_path):
     assert any("max_iterations 1 -> 2" in m for m in logs)
 
 
+def test_a_finished_run_that_goes_on_trains_its_baselines_on_to_ours_new_steps(tmp_path):
+    out, logs = tmp_path / "run", []
+    settings = tiny_settings(**PAPER_RULES, baselines=True, max_iterations=1)
+    first = run(settings, out, labeler=CountingLabeler(), progress=False, log=logs.append)
+    assert first["methods"]["baseline_true_stl"]["train_steps"] == 1_200
+    settings.max_iterations = 2
+    more = run(settings, out, resume=True, labeler=CountingLabeler(), progress=False,
+               log=logs.append)  # fmt: skip
+    rd = RunDir(out)
+    for kind in ("unconstrained", "true_stl"):
+        assert more["methods"][f"baseline_{kind}"]["train_steps"] == 1_800
+        assert (rd.baseline(kind) / "agent_1200.pt").exists()  # the shorter one is kept
+    assert any("baseline true_stl: trained 1,200 env steps; on to 1,800" in m for m in logs)
+
+
 def test_a_finished_run_hands_back_the_policy_its_rule_picks_and_re_chooses_on_resume(tmp_path):
     """last_safe judges each iteration's own rollouts by the final fit; resuming with another
     rule re-chooses without training, and rolls the newly chosen policy out (iterations trained

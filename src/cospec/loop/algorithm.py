@@ -579,6 +579,7 @@ class Run:
             self.log("baseline 2 skipped: the case has no true formula")
         if ahead is not None:
             ahead.wait()
+        self._reopen_short_baselines(budget)
         todo = self._unfinished_baselines()
         if workers > 1 and len(todo) > 1:
             self._train_baselines_side_by_side(todo, budget, workers)
@@ -588,6 +589,20 @@ class Run:
                 self.log(f"baseline {kind}: {budget:,} env steps, seed {self.settings.seed}")
             out[kind] = self.train_agent(self.rd.baseline(kind), formula, budget, None)
         return out
+
+    def _reopen_short_baselines(self, budget: int) -> None:
+        """A finished baseline trained for fewer than ``budget`` steps (its run went on with more
+        iterations) is reopened: its agent.pt is kept as agent_<steps>.pt and its training
+        continues from its last checkpoint to the budget (train_agent), so the baselines keep
+        ours' step count."""
+        from cospec.rl.metrics import last_env_steps
+
+        for kind, _ in self._baseline_kinds():
+            out = self.rd.baseline(kind)
+            steps = last_env_steps(out / "train")
+            if (out / "agent.pt").exists() and steps < budget:
+                (out / "agent.pt").replace(out / f"agent_{steps}.pt")
+                self.log(f"baseline {kind}: trained {steps:,} env steps; on to {budget:,}")
 
     def _train_baselines_side_by_side(self, kinds: list[str], budget: int, workers: int) -> None:
         """Train the baselines ``kinds`` as Ray tasks, at most ``workers`` at once; each leaves
