@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cospec.loop.choice import choose_policy, own_rollouts
+from cospec.loop.choice import choose_policy
+from cospec.loop.queries import own_mask
 from cospec.traces import TraceSet
 
 
@@ -41,5 +42,5 @@ def test_own_rollouts_leave_out_the_noisy_and_the_steered_ones():
     prov = [{"action_noise": 0.0}, {"action_noise": 0.3}, {"action_noise": 0.0, "goal": [1, 0]},
             {"action_noise": 0.0}]  # fmt: skip
     pool = TraceSet(("x",), np.arange(4 * 5, dtype=float).reshape(4, 5, 1), provenance=prov)
-    own = own_rollouts(pool)
+    own = pool.select(own_mask(pool))
     np.testing.assert_array_equal(own.traces, pool.traces[[0, 3]])

@@ -16,7 +16,13 @@ import numpy as np
 
 from cospec.errors import ConfigError
 from cospec.loop.choice import choose_policy, judge_iterations
-from cospec.loop.queries import format_alpha, pool_plan, select_queries, steer_targets
+from cospec.loop.queries import (
+    format_alpha,
+    own_mask,
+    pool_plan,
+    select_queries,
+    steer_targets,
+)
 from cospec.loop.rundir import RunDir, read_json, write_json
 from cospec.loop.settings import LoopSettings
 from cospec.traces import TraceSet
@@ -313,11 +319,8 @@ class Run:
             width = fit.version_space["max_width"] if fit.version_space else float("inf")
             if s.stop_rule == "spec" and width <= s.stop_width:
                 n_q = 0  # the labels already pin the parameters down: only alpha is left
-            own = np.array(
-                [p.get("action_noise", 0.0) == 0.0 and "goal" not in p for p in pool.provenance]
-            )
             chosen = select_queries(
-                pool, own, max(n_alpha, 1), n_q, fit.space, self.template, fit.formula,
+                pool, own_mask(pool), max(n_alpha, 1), n_q, fit.space, self.template, fit.formula,
                 seed=s.seed * FIT_SEED + k, alpha_only_without_queries=not s.alpha_always,
             )  # fmt: skip
         write_json(path, chosen)

@@ -21,15 +21,10 @@ from typing import Any
 
 import numpy as np
 
+from cospec.loop.queries import own_mask
 from cospec.traces import TraceSet
 
 POLICY_RULES = ("last_safe", "last")
-
-
-def own_rollouts(pool: TraceSet) -> TraceSet:
-    """The policy's own rollouts in an iteration's pool (no action noise, no placed goal)."""
-    own = [p.get("action_noise", 0.0) == 0.0 and p.get("goal") is None for p in pool.provenance]
-    return pool.select(np.array(own, dtype=bool))
 
 
 def judge_iterations(rd: Any, records: list[dict[str, Any]], formula: Any) -> list[dict[str, Any]]:
@@ -42,7 +37,8 @@ def judge_iterations(rd: Any, records: list[dict[str, Any]], formula: Any) -> li
     out = []
     for rec in records:
         k = rec["iteration"]
-        own = own_rollouts(TraceSet.load(rd.iteration(k) / "rollouts.npz"))
+        pool = TraceSet.load(rd.iteration(k) / "rollouts.npz")
+        own = pool.select(own_mask(pool))
         safe = float(np.mean(robustness_matrix(formula, own) > 0.0)) if len(own) else 0.0
         out.append({"iteration": k, "agent_steps": int(rec["agent_steps"]),
                     "mean_return": float(rec["mean_return"]), "rollouts": len(own),

@@ -59,6 +59,15 @@ def format_alpha(alpha: float | None, missing: str = "-") -> str:
     return missing if alpha is None else f"{alpha:.2f}"
 
 
+def own_mask(pool: TraceSet) -> np.ndarray:
+    """True for the policy's own rollouts in an iteration's pool (no action noise, no placed
+    goal); the rest are the pool's boundary-seeking ones."""
+    return np.array(
+        [p.get("action_noise", 0.0) == 0.0 and "goal" not in p for p in pool.provenance],
+        dtype=bool,
+    )
+
+
 def pool_plan(rollouts: int, pool_factor: int, noise: tuple[float, ...]) -> list[tuple[float, int]]:
     """(action noise, episodes) of each part of the pool; the first part is the policy itself."""
     plan = [(0.0, int(rollouts))]
