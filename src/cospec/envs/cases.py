@@ -216,7 +216,8 @@ def goal_case(
         fit_method="bo_blocks",
         presets=_cpu_presets(
             quick=(60_000, 20_000),
-            standard=(300_000, 100_000),
+            # 50k steps an iteration after the first: every measured standard run (docs/rl.md)
+            standard=(300_000, 50_000),
             # 16 centres: 6 queries an iteration left the fit 0.63 off after 38 labels (before
             # the version space's part moves); up to 20 (13-16 taken) with them, 0.24 off after
             # 76 (seed 0; docs/rl.md)
