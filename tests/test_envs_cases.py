@@ -207,6 +207,13 @@ def test_a_yaml_file_rebuilds_a_built_in_case_with_options(tmp_path):
             get_case(path)
 
 
+def test_the_shipped_radius_0_2_example_is_the_goal_at_that_radius():
+    path = Path(__file__).resolve().parents[1] / "examples" / "goal_radius_0.2.yaml"
+    case = get_case(path)
+    assert case == get_case("goal", hazard_radius=0.2)
+    assert case.env_setup["task.hazards.size"] == 0.2 and "< 0.2)" in case.template
+
+
 def test_missing_and_unparsable_yaml(tmp_path):
     with pytest.raises(InputFileError, match="nope.yaml: no such file"):
         load_case(tmp_path / "nope.yaml")
