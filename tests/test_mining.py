@@ -394,6 +394,27 @@ def test_polish_finds_the_zero_error_hazards_bo_misses() -> None:
     assert balanced_mcr(polished.formula, ts) == polished.mcr
 
 
+def test_the_hops_stop_after_hop_patience_hops_that_keep_nothing() -> None:
+    """With a tenth of the labels flipped no fit reaches rate 0: the hops go on to ``hops``
+    unless ``hop_patience`` hops in a row keep nothing."""
+    from cospec.mining.polish import PolishSettings
+    from cospec.mining.synthetic import HAZARD_CENTRES, hazard_template, hazard_truth, hazard_walks
+
+    ts = hazard_walks(200, seed=5)
+    flip = np.random.default_rng(0).random(len(ts)) < 0.1
+    ts = ts.with_labels(np.where(flip, 1 - ts.labels, ts.labels))
+    b = {p: (-2.0, 2.0) for p in hazard_truth(HAZARD_CENTRES)}
+    n_hops = {}
+    for patience in (16, 2):
+        pol = PolishSettings(starts=1, steps=20, hops=16, hop_patience=patience, hop_steps=10,
+                             hop_candidates=64)  # fmt: skip
+        res = fit(hazard_template(4), ts, b, budget=20, n_init=20, seed=0, polish=pol,
+                  version_space=False)  # fmt: skip
+        assert res.mcr > 0
+        n_hops[patience] = sum(h["phase"] == "polish-hop" for h in res.history)
+    assert n_hops[16] == 16 and 2 <= n_hops[2] < 16
+
+
 def test_a_warm_start_from_an_earlier_fit_keeps_what_it_found() -> None:
     """A fit to more labels that starts from the earlier fit is never worse on them than it,
     where the same small search from scratch is far off (both without polish)."""

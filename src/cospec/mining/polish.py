@@ -40,14 +40,17 @@ class PolishSettings:
     t_end: float = 0.0001  # last temperature, same units
     fd_step: float = 1e-5  # forward-difference step, in unit-cube coordinates
     hops: int = 16  # block relocations of the incumbent, each polished (stop at rate 0)
-    hop_candidates: int = 64  # random places tried per block and hop
+    # random places tried per block and hop: 64 left the goal's fit at rate 0.064 where 1024
+    # found rate 0 on the same labels (docs/mining.md)
+    hop_candidates: int = 1024
+    hop_patience: int = 3  # stop after this many hops in a row that do not beat the incumbent
     hop_steps: int = 60  # gradient steps after a hop
     hop_t_start: float = 0.1  # first temperature after a hop (times the median |robustness|)
 
     def validate(self) -> None:
         from cospec.errors import ConfigError
 
-        for name in ("starts", "steps", "hop_candidates", "hop_steps"):
+        for name in ("starts", "steps", "hop_candidates", "hop_steps", "hop_patience"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ConfigError(f"polish.{name} must be a positive integer, got {v!r}")
@@ -150,7 +153,8 @@ def run_polish(
 
     Hops: each moves one block of parameters (one hazard's centre, say) of the incumbent to
     the best of ``hop_candidates`` random places per block (by exact rate), polishes from
-    there, and keeps the result if it beats the incumbent. They stop once the rate is 0.
+    there, and keeps the result if it beats the incumbent. They stop once the rate is 0, or
+    after ``hop_patience`` hops in a row that kept nothing.
     """
     s = settings or PolishSettings()
     s.validate()
@@ -160,7 +164,7 @@ def run_polish(
     phase: list[str] = []
     inc_u, inc_key = None, (np.inf, -np.inf)
 
-    def descend_from(u: np.ndarray, t_start: float, steps: int, name: str) -> None:
+    def descend_from(u: np.ndarray, t_start: float, steps: int, name: str) -> bool:
         """Polish from ``u``, log the result's exact rate, and keep it if it beats the best."""
         nonlocal inc_u, inc_key
         temps = _temperatures(problem, u, t_start, s.t_end, steps)
@@ -169,12 +173,15 @@ def run_polish(
         phase.append(name)
         if bkey[0] < inc_key[0] or (bkey[0] == inc_key[0] and bkey[1] > inc_key[1]):
             inc_u, inc_key = bu, bkey
+            return True
+        return False
 
     for start in np.atleast_2d(starts):
         descend_from((start - lo) / span, s.t_start, s.steps, "polish")
     blocks = blocks or [[j] for j in range(k)]
+    stale = 0  # hops in a row that did not beat the incumbent
     for _ in range(s.hops):
-        if inc_u is None or inc_key[0] == 0.0:
+        if inc_u is None or inc_key[0] == 0.0 or stale >= s.hop_patience:
             break
         cands = []
         for blk in blocks:
@@ -185,5 +192,6 @@ def run_polish(
         rates = np.atleast_1d(
             mcr_from_robustness(problem.robustness(lo + C * span), problem.labels)
         )
-        descend_from(C[int(np.argmin(rates))], s.hop_t_start, s.hop_steps, "polish-hop")
+        better = descend_from(C[int(np.argmin(rates))], s.hop_t_start, s.hop_steps, "polish-hop")
+        stale = 0 if better else stale + 1
     return SearchRun(phase=phase, timing={"polish_s": time.perf_counter() - t0})
