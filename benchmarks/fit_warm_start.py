@@ -8,7 +8,11 @@ from fit K-1 and the first 15 members of its version space (the loop's way now).
 rate and, where the case has true parameters, the error of each fit (mean matched centre error
 for hazard templates, else the largest absolute error).
 
-    .venv/bin/python benchmarks/fit_warm_start.py RUN_DIR K [--seeds 7 1007 2007] [--out F.json]
+With ``--hop-candidates N [N ...]`` the variants are instead fits from scratch whose polish hops
+try N random places per block (``PolishSettings.hop_candidates``), one per N.
+
+    .venv/bin/python benchmarks/fit_warm_start.py RUN_DIR K [--seeds 7 1007 2007]
+        [--hop-candidates 64 1024] [--out F.json]
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from cospec.fileio import write_json
 from cospec.loop.algorithm import FIT_SEED, Run
 from cospec.loop.rundir import RunDir, read_json
 from cospec.loop.settings import LoopSettings
-from cospec.mining import FitResult, VersionSpaceSettings, fit, parameter_error
+from cospec.mining import FitResult, PolishSettings, VersionSpaceSettings, fit, parameter_error
 from cospec.traces import TraceSet
 
 
@@ -39,6 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("k", type=int, help="the iteration whose fit is redone (>= 2)")
     ap.add_argument("--seeds", nargs="+", type=int, default=None,
                     help="fit seeds (default: the loop's, then two others)")  # fmt: skip
+    ap.add_argument("--hop-candidates", nargs="+", type=int, default=None,
+                    help="compare fits from scratch with these polish hop candidates instead")  # fmt: skip
     ap.add_argument("--out", default=None, help="write the rows as JSON here")
     args = ap.parse_args(argv)
     rd = RunDir(args.run_dir)
@@ -57,13 +63,18 @@ def main(argv: list[str] | None = None) -> int:
     previous = FitResult.load(rd.iteration(args.k - 1) / "fit.json")
     print(f"{rd.root} fit {args.k}: {data.n_labelled} labels; fit {args.k - 1} "
           f"{_error(case, previous.params):.3f} off", flush=True)  # fmt: skip
+    if args.hop_candidates:
+        variants = [(f"hops{n}", None, PolishSettings(hop_candidates=n))
+                    for n in args.hop_candidates]  # fmt: skip
+    else:
+        variants = [("cold", None, s.fit_polish), ("warm", starts, s.fit_polish)]
     rows = []
     for seed in seeds:
-        for way, st in (("cold", None), ("warm", starts)):
+        for way, st, polish in variants:
             t0 = time.perf_counter()
             res = fit(
                 case.template_formula(), data, case.bounds, method=s.fit_method,
-                budget=s.fit_budget, n_init=s.fit_n_init, seed=seed, polish=s.fit_polish,
+                budget=s.fit_budget, n_init=s.fit_n_init, seed=seed, polish=polish,
                 tiebreak=s.fit_tiebreak,
                 version_space=VersionSpaceSettings(tolerance=float(s.version_tolerance)),
                 starts=st,
@@ -73,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(row)
             print(f"seed {seed:5d} {way}: rate {res.mcr:.4f}  error {row['error']:.3f}  "
                   f"{row['wall_s']:.0f} s", flush=True)  # fmt: skip
-    for way in ("cold", "warm"):
+    for way, _, _ in variants:
         errs = [r["error"] for r in rows if r["start"] == way and r["error"] is not None]
         zero = sum(r["mcr"] == 0.0 for r in rows if r["start"] == way)
         if errs:
