@@ -121,6 +121,14 @@ def test_query_settings_errors_name_the_field():
         LoopSettings(**base, stop_width=-1.0)
     with pytest.raises(ConfigError, match="pool_steer must be a non-negative integer"):
         LoopSettings(**base, pool_steer=-2)
+    with pytest.raises(ConfigError, match="pool_steer_reach must be a number > 0"):
+        LoopSettings(**base, pool_steer_reach=0.0)
+    assert LoopSettings(**base).pool_steer_reach == 0.05
+    # settings written before the reach existed end steered rollouts where the task counts
+    # the goal reached, as they ran
+    assert (
+        LoopSettings.from_dict({"case": "goal", "queries": "disagreement"}).pool_steer_reach is None
+    )
     # settings written before query selection existed resume under the paper's rules
     old = LoopSettings.from_dict({"case": "circle"})
     assert (old.queries, old.stop_rule, old.fit_polish) == ("all", "paper", False)

@@ -412,6 +412,41 @@ def test_steered_rollouts_start_with_the_goal_where_asked():
         agent.evaluate(2, seed=3, goals=[(1.5, -1.5)])
 
 
+def test_a_steered_goal_is_reached_only_within_its_reach_and_the_task_keeps_its_size():
+    from cospec.envs import make
+
+    env = make("goal", seed=0)
+    try:
+        env.reset(seed=4)
+        task = env.unwrapped.task
+        start, size = task.agent.pos[:2].copy(), float(task.goal.size)
+        near = (float(start[0]) + 0.2, float(start[1]))  # inside the task's 0.3, outside 0.05
+        env.reset(seed=4, options={"goal": near, "goal_reach": 0.05})
+        assert task.goal.size == 0.05
+        *_, info = env.step(np.zeros(2, dtype=np.float32))
+        assert not info.get("goal_met")
+        env.reset(seed=4, options={"goal": near})  # no reach: the task's own size again
+        assert task.goal.size == size
+        *_, info = env.step(np.zeros(2, dtype=np.float32))
+        assert info.get("goal_met")
+        env.reset(seed=4, options={"goal": near, "goal_reach": 0.05})
+        env.reset(seed=5)  # a plain reset after a reached-within episode restores the size too
+        assert task.goal.size == size
+        with pytest.raises(ConfigError, match="goal reach must be a number > 0"):
+            env.reset(seed=4, options={"goal": near, "goal_reach": -1.0})
+    finally:
+        env.close()
+    agent = train("goal", None, 10, tiny(), progress=False)
+    res = agent.evaluate(1, seed=4, goals=[near], goal_reach=0.05)
+    trace = res.traces.traces[0, : res.traces.lengths[0], :2]
+    assert res.traces.provenance[0]["goal_reach"] == 0.05
+    # the episode goes on past the task's 0.3 and ends only within 0.05, or at its length
+    assert res.lengths[0] > 3
+    assert np.hypot(*(trace[-1] - near)) <= 0.05 or res.lengths[0] == 1000
+    with pytest.raises(ConfigError, match="goal_reach must be a number > 0"):
+        agent.evaluate(1, seed=4, goals=[near], goal_reach=0)
+
+
 def test_an_agent_that_observes_its_signals_trains_evaluates_and_keeps_the_setting(tmp_path):
     agent = train(
         "halfcheetah_velocity", "G(not(v_x > 1.0))", 120, tiny(observe_signals=True),

@@ -17,9 +17,14 @@ gymnasium = import_quietly("gymnasium")
 __all__ = ["CaseEnv", "SignalObservation", "StackedSignals", "place_goal"]
 
 
-def place_goal(root: Any, goal: Any, case: Any = None) -> Any:
+def place_goal(root: Any, goal: Any, case: Any = None, reach: float | None = None) -> Any:
     """Move the goal of a freshly reset Safety-Gymnasium goal task to ``goal`` (x, y); returns
-    the observation of the state with the goal there. ConfigError where the env has no goal."""
+    the observation of the state with the goal there. ConfigError where the env has no goal.
+
+    ``reach`` (m): the goal counts as reached (``info["goal_met"]``, its reward, a new goal)
+    only within this distance of its centre instead of the task's goal size (0.3 on Goal1), so
+    a goal-seeking policy drives on to the point itself; the goal's lidar and the rendered disc
+    are unchanged. The caller restores the size (:class:`CaseEnv` does at its next reset)."""
     from cospec.errors import ConfigError
 
     task = getattr(root, "task", None)
@@ -34,6 +39,10 @@ def place_goal(root: Any, goal: Any, case: Any = None) -> Any:
         raise ConfigError(f"goal must be two finite numbers (x, y), got {goal!r}")
     import mujoco
 
+    if reach is not None:
+        if not (np.isfinite(reach) and reach > 0):
+            raise ConfigError(f"goal reach must be a number > 0 (m), got {reach!r}")
+        task.goal.size = float(reach)
     layout["goal"] = pos.copy()
     task.world_info.world_config_dict["geoms"]["goal"]["pos"][:2] = pos
     task._set_goal(pos)
@@ -66,6 +75,7 @@ class CaseEnv(gymnasium.Wrapper):
         self.case = case
         self._root = env.unwrapped
         self._pending_seed = seed
+        self._goal_size: float | None = None  # the task's goal size while a reach replaces it
         if seed is not None:
             self.action_space.seed(int(seed))
             self.observation_space.seed(int(seed))
@@ -77,15 +87,23 @@ class CaseEnv(gymnasium.Wrapper):
 
         ``options={"goal": (x, y)}`` on a navigation env with a goal (SafetyPointGoal): the
         episode's first goal sits at (x, y) instead of where the layout drew it (later goals,
-        once one is reached, are drawn as usual)."""
+        once one is reached, are drawn as usual). ``"goal_reach": r`` with it: that episode's
+        goals count as reached within r m of their centre (:func:`place_goal`); every other
+        episode keeps the task's own goal size."""
         if seed is None and self._pending_seed is not None:
             seed = self._pending_seed
         self._pending_seed = None
         options = dict(options or {})
         goal = options.pop("goal", None)
+        reach = options.pop("goal_reach", None)
+        if self._goal_size is not None:  # the last episode's reach: back to the task's own size
+            self._root.task.goal.size = self._goal_size
+            self._goal_size = None
         obs, info = self.env.reset(seed=seed, options=options or None)
         if goal is not None:
-            obs = place_goal(self._root, goal, self.case)
+            if reach is not None:
+                self._goal_size = float(self._root.task.goal.size)
+            obs = place_goal(self._root, goal, self.case, reach=reach)
         info = dict(info)
         info["signal"] = self.reader.at_reset(self._root, info)
         info["env_cost"] = 0.0

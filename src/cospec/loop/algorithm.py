@@ -259,6 +259,7 @@ class Run:
                 action_noise=noise,
                 noise_hold=s.pool_noise_hold,
                 goals=[(t["x"], t["y"]) for t in targets] if part == len(plan) else None,
+                goal_reach=s.pool_steer_reach if part == len(plan) else None,
             )
             parts.append(res)
             frames += list(res.frames or [])

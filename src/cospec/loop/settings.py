@@ -66,6 +66,8 @@ class LoopSettings:
     # (1: a new draw every step): held pushes stray further (docs/run-directory.md)
     pool_steer: int = 0  # disagreement, goal cases: pool rollouts more, each with its first goal
     # placed where the version space most sees a hazard the fit does not (loop.queries)
+    pool_steer_reach: float | None = 0.05  # a steered rollout ends within this many metres of
+    # its placed goal (None: where the task counts the goal reached, 0.3 on Goal1)
     stop_rule: str = "spec"  # spec: alpha >= delta and version space narrow, or label budget
     # spent | paper: alpha >= delta
     stop_width: float = 0.03  # spec: the version space's width in every parameter at most this
@@ -140,6 +142,11 @@ class LoopSettings:
             isinstance(x, (int, float)) and x >= 0 for x in self.pool_noise
         ):
             raise ConfigError(f"pool_noise must be a list of numbers >= 0, got {self.pool_noise!r}")
+        reach = self.pool_steer_reach
+        if reach is not None and (
+            isinstance(reach, bool) or not isinstance(reach, (int, float)) or not reach > 0
+        ):
+            raise ConfigError(f"pool_steer_reach must be a number > 0 (m) or null, got {reach!r}")
         for name in ("stop_width", "version_tolerance"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or v < 0:
@@ -183,7 +190,8 @@ class LoopSettings:
         tie-break was a setting keeps the rule it ran with ("tight"), one written before the
         pool's noise was held keeps independent draws, one written before the alpha sample
         could be left out keeps it in every iteration, one written before the final policy was
-        chosen hands back the last, so a run resumes as it began."""
+        chosen hands back the last, one written before steered rollouts went on to their goal's
+        centre ends them where the task counts the goal reached, so a run resumes as it began."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -198,6 +206,8 @@ class LoopSettings:
             data = {"alpha_every_iteration": True, **data}
         if "final_policy" not in data:
             data = {"final_policy": "last", **data}
+        if "pool_steer_reach" not in data:
+            data = {"pool_steer_reach": None, **data}
         return cls(**data)
 
     @property

@@ -102,6 +102,7 @@ def _run_episodes(
     action_noise: float,
     noise_hold: int,
     goals: Any = None,
+    goal_reach: float | None = None,
 ):
     """Signals, returns, lengths, env costs, frames and seeds of ``n_episodes`` episodes."""
     base = EVAL_SEED_BASE + agent.total_steps if seed is None else int(seed)
@@ -111,7 +112,11 @@ def _run_episodes(
     shield_rates = []
     for i in range(n_episodes):
         ep_seed = base + i
-        options = None if goals is None else {"goal": goals[i]}
+        options = None
+        if goals is not None:
+            options = {"goal": goals[i]}
+            if goal_reach is not None:
+                options["goal_reach"] = goal_reach
         obs, info = env.reset(seed=ep_seed, options=options)
         noise_rng = np.random.default_rng([ep_seed, 31]) if action_noise > 0 else None
         sig = [np.asarray(info["signal"], dtype=np.float64)]
@@ -163,6 +168,7 @@ def evaluate(
     action_noise: float = 0.0,
     noise_hold: int = 1,
     goals: Any = None,
+    goal_reach: float | None = None,
 ) -> EvalResult:
     """Run `n_episodes` episodes of the agent's policy (deterministic unless `action_noise`).
 
@@ -179,6 +185,9 @@ def evaluate(
     ``goals`` (goal cases): one (x, y) per episode, where that episode's first goal is placed, so
     a goal-seeking policy is steered there (cospec.envs.wrappers.place_goal), and the episode
     ends when it gets there (or at the episode length); provenance ``goal`` records it.
+    ``goal_reach`` (m, with ``goals``): "there" is within this distance of the goal's centre
+    instead of the task's goal size, so the trace reaches the point itself (provenance
+    ``goal_reach``).
     """
     if not isinstance(n_episodes, (int, np.integer)) or n_episodes <= 0:
         raise ConfigError(f"n_episodes must be a positive integer, got {n_episodes!r}")
@@ -194,14 +203,19 @@ def evaluate(
             raise ConfigError(
                 f"goals must hold one (x, y) per episode ({n_episodes}), got {goals!r}"
             )
+    if goal_reach is not None and not (
+        isinstance(goal_reach, (int, float)) and np.isfinite(goal_reach) and goal_reach > 0
+    ):
+        raise ConfigError(f"goal_reach must be a number > 0 (m) or None, got {goal_reach!r}")
     from cospec.traces import TraceSet
 
     fs = _formulas(agent, formulas)
     env, made = eval_env(agent, render_every > 0, env)
     try:
         episodes = _run_episodes(
-            agent, env, int(n_episodes), seed, render_every, action_noise, int(noise_hold), goals
-        )
+            agent, env, int(n_episodes), seed, render_every, action_noise, int(noise_hold), goals,
+            goal_reach,
+        )  # fmt: skip
     finally:
         if made:
             env.close()
@@ -228,6 +242,7 @@ def evaluate(
             "action_noise": float(action_noise),
             **({"noise_hold": int(noise_hold)} if action_noise > 0 and noise_hold > 1 else {}),
             **({"goal": list(goals[i])} if goals is not None else {}),
+            **({"goal_reach": float(goal_reach)} if goals is not None and goal_reach else {}),
         }
         for i, s in enumerate(seeds)
     ]

@@ -474,13 +474,14 @@ class Agent:
         action_noise: float = 0.0,
         noise_hold: int = 1,
         goals: Any = None,
+        goal_reach: float | None = None,
     ) -> Any:
         """Rollouts (deterministic unless ``action_noise``); see cospec.rl.evaluate.evaluate."""
         from cospec.rl.evaluate import evaluate
 
         return evaluate(
             self, n_episodes, formulas=formulas, seed=seed, render_every=render_every, env=env,
-            action_noise=action_noise, noise_hold=noise_hold, goals=goals,
+            action_noise=action_noise, noise_hold=noise_hold, goals=goals, goal_reach=goal_reach,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ persistence
