@@ -43,7 +43,9 @@ class PolishSettings:
     # random places tried per block and hop: 64 left the goal's fit at rate 0.064 where 1024
     # found rate 0 on the same labels (docs/mining.md)
     hop_candidates: int = 1024
-    hop_patience: int = 3  # stop after this many hops in a row that do not beat the incumbent
+    # stop after this many hops in a row that do not beat the incumbent: 3 left a goal fit at
+    # rate 0.017 and 0.51 off where 16 (all of them) found rate 0, 0.10 off (docs/mining.md)
+    hop_patience: int = 16
     hop_steps: int = 60  # gradient steps after a hop
     hop_t_start: float = 0.1  # first temperature after a hop (times the median |robustness|)
 
