@@ -395,6 +395,8 @@ def test_steered_rollouts_start_with_the_goal_where_asked():
     try:
         with pytest.raises(ConfigError, match="no goal to place"):
             circle.reset(options={"goal": (0.0, 0.0)})
+        with pytest.raises(ConfigError, match="no goal to place"):
+            circle.reset(options={"goal": (0.0, 0.0), "goal_reach": 0.05})
     finally:
         circle.close()
     agent = train("goal", None, 10, tiny(), progress=False)

@@ -101,8 +101,9 @@ class CaseEnv(gymnasium.Wrapper):
             self._goal_size = None
         obs, info = self.env.reset(seed=seed, options=options or None)
         if goal is not None:
-            if reach is not None:
-                self._goal_size = float(self._root.task.goal.size)
+            task_goal = getattr(getattr(self._root, "task", None), "goal", None)
+            if reach is not None and task_goal is not None:
+                self._goal_size = float(task_goal.size)
             obs = place_goal(self._root, goal, self.case, reach=reach)
         info = dict(info)
         info["signal"] = self.reader.at_reset(self._root, info)
