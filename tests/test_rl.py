@@ -434,7 +434,7 @@ def test_a_steered_goal_is_reached_only_within_its_reach_and_the_task_keeps_its_
         env.reset(seed=4, options={"goal": near, "goal_reach": 0.05})
         env.reset(seed=5)  # a plain reset after a reached-within episode restores the size too
         assert task.goal.size == size
-        with pytest.raises(ConfigError, match="goal reach must be a number > 0"):
+        with pytest.raises(ConfigError, match="goal_reach must be a number > 0"):
             env.reset(seed=4, options={"goal": near, "goal_reach": -1.0})
     finally:
         env.close()

@@ -40,8 +40,8 @@ def place_goal(root: Any, goal: Any, case: Any = None, reach: float | None = Non
     import mujoco
 
     if reach is not None:
-        if not (np.isfinite(reach) and reach > 0):
-            raise ConfigError(f"goal reach must be a number > 0 (m), got {reach!r}")
+        if isinstance(reach, bool) or not isinstance(reach, (int, float)) or not 0 < reach < np.inf:
+            raise ConfigError(f"goal_reach must be a number > 0 (m), got {reach!r}")
         task.goal.size = float(reach)
     layout["goal"] = pos.copy()
     task.world_info.world_config_dict["geoms"]["goal"]["pos"][:2] = pos

@@ -203,10 +203,6 @@ def evaluate(
             raise ConfigError(
                 f"goals must hold one (x, y) per episode ({n_episodes}), got {goals!r}"
             )
-    if goal_reach is not None and not (
-        isinstance(goal_reach, (int, float)) and np.isfinite(goal_reach) and goal_reach > 0
-    ):
-        raise ConfigError(f"goal_reach must be a number > 0 (m) or None, got {goal_reach!r}")
     from cospec.traces import TraceSet
 
     fs = _formulas(agent, formulas)
