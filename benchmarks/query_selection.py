@@ -1,22 +1,28 @@
 """Query selection on stored traces: version-space queries beside random labels (run by hand).
 
-The paper's traces of a case, oracle-labelled, stand in for a pool of rollouts whose labels are
-hidden until asked. Both strategies start from the paper's initial 10 + 10 and add
-``--per-round`` labels per round, fitting as the loop does (the case's search and budget, the
-gradient polish, the version space) before each round:
+A set of oracle-labelled traces stands in for a pool of rollouts whose labels are hidden until
+asked: the paper's traces of a case (``--pool paper``), or for hazard cases random walks among
+the case's true hazards (``--pool walks``: a pool that passes every hazard, where the paper's
+goal traces never come near three of them). Every strategy starts from the same initial labels
+(the paper's 10 + 10, or 20 walks) and adds ``--per-round`` labels per round, fitting as the
+loop does (the case's search and budget, the gradient polish, the version space, the loop's
+tie-break) before each round:
 
-- ``disagreement``: the pool traces chosen by ``cospec.loop.queries.select_queries`` (the
-  partition-entropy queries of the loop, no alpha sample: there is no policy here);
+- ``entropy``: the pool traces chosen by ``cospec.loop.queries.select_queries`` with the
+  partition-entropy criterion (no alpha sample: there is no policy here);
+- ``spread``: the same with the spread criterion (least spread of the members' parameters left
+  within the parts, in the bounds' units);
 - ``random``: the same number of pool traces drawn at random, the paper's way of spending
   labels (it labels whatever the policy produced).
 
 After each round the script prints labels used, the parameter error of the fit (max absolute
 error; mean matched centre error for goal), its balanced MCR on the pool traces never
-labelled (held out) and the version-space width. The peer is ``random``; the ratio is the
-labels random needs to reach disagreement's final error (or "not reached").
+labelled (held out) and the version-space width. The peer is ``random``.
 
     .venv/bin/python benchmarks/query_selection.py --cases halfcheetah_velocity circle \\
         --seeds 0 1 2 --rounds 5 --per-round 6
+    .venv/bin/python benchmarks/query_selection.py --cases goal --pool walks --radius 0.2 \\
+        --seeds 0 1 2 --rounds 8 --per-round 12 --strategies entropy spread
 """
 
 from __future__ import annotations
@@ -29,7 +35,9 @@ import numpy as np
 
 from cospec.envs import get_case, oracle_labels
 from cospec.loop.queries import select_queries
+from cospec.loop.settings import LoopSettings
 from cospec.mining import balanced_mcr, fit, parameter_error
+from cospec.mining.synthetic import hazard_walks
 from cospec.traces import TraceSet, load_paper_traces
 
 PAPER_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "paper_initial_traces"
@@ -42,15 +50,17 @@ def error_of(case, params: dict) -> float:
 
 
 def run(case, pool: TraceSet, initial: np.ndarray, strategy: str, rounds: int, per_round: int,
-        seed: int) -> list[dict]:  # fmt: skip
+        seed: int, tiebreak: str) -> list[dict]:  # fmt: skip
     known = initial.copy()
     rng = np.random.default_rng([seed, 9])
     template = case.template_formula()
+    scale = [b - a for a, b in (case.bounds[n] for n in template.parameters)]
     out = []
     for r in range(rounds + 1):
         data = pool.select(known)
         res = fit(template, data, case.bounds, method=case.fit_method, budget=case.fit_budget,
-                  n_init=case.fit_n_init, seed=1000 * seed + r, polish=True)  # fmt: skip
+                  n_init=case.fit_n_init, seed=1000 * seed + r, polish=True,
+                  tiebreak=tiebreak)  # fmt: skip
         held = pool.select(~known)
         out.append({
             "strategy": strategy, "seed": seed, "round": r, "labels": int(known.sum()),
@@ -68,11 +78,26 @@ def run(case, pool: TraceSet, initial: np.ndarray, strategy: str, rounds: int, p
             cand = pool.select(rest).with_labels(np.full(rest.size, -1))  # labels stay hidden
             chosen = select_queries(
                 cand, np.zeros(rest.size, bool), 0, per_round, res.space, template,
-                res.formula, seed=seed * 100 + r,
+                res.formula, seed=seed * 100 + r, criterion=strategy, scale=scale,
             )  # fmt: skip
             pick = rest[chosen["queries"]]
         known[pick] = True
     return out
+
+
+def walk_pool(case, n: int, steps: int, step_size: float, seed: int) -> tuple[TraceSet, np.ndarray]:
+    """Random walks among the case's true hazards, and 20 of them as the initial labels."""
+    centres = np.array([[case.true_params[f"cx{i}"], case.true_params[f"cy{i}"]]
+                        for i in range(1, len(case.true_params) // 2 + 1)])  # fmt: skip
+    radius = float(case.options["hazard_radius"])
+    pool = hazard_walks(n, seed=seed, centres=centres, radius=radius, steps=steps,
+                        step_size=step_size)  # fmt: skip
+    rng = np.random.default_rng([seed, 3])
+    initial = np.zeros(n, bool)
+    for label in (0, 1):  # 10 of each class where there are
+        idx = np.flatnonzero(pool.labels == label)
+        initial[rng.choice(idx, size=min(10, idx.size), replace=False)] = True
+    return pool, initial
 
 
 def main() -> None:
@@ -84,24 +109,37 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--paper-dir", type=Path, default=PAPER_DIR,
                     help="folder of the paper's trace files (default ../shared/data/...)")  # fmt: skip
+    ap.add_argument("--strategies", nargs="+", default=["spread", "entropy", "random"],
+                    choices=["spread", "entropy", "random"])  # fmt: skip
+    ap.add_argument("--pool", choices=["paper", "walks"], default="paper")
+    ap.add_argument("--walks", type=int, default=600, help="--pool walks: pool size")
+    ap.add_argument("--walk-steps", type=int, default=100)
+    ap.add_argument("--step-size", type=float, default=0.05)
+    ap.add_argument("--radius", type=float, default=None, help="goal: the hazard radius")
+    ap.add_argument("--tiebreak", default=LoopSettings.fit_tiebreak,
+                    help="the fits' tie-break (default: the loop's)")  # fmt: skip
     args = ap.parse_args()
     rows = []
     for name in args.cases:
-        case = get_case(name)
-        pool = load_paper_traces(args.paper_dir / f"{name}.npz")
-        pool = pool.with_labels(oracle_labels(case, pool), labeler="oracle")
-        initial = np.array([p["paper_index"] < 10 for p in pool.provenance])
+        case = get_case(name, hazard_radius=args.radius) if args.radius else get_case(name)
+        if args.pool == "paper":
+            pool = load_paper_traces(args.paper_dir / f"{name}.npz")
+            pool = pool.with_labels(oracle_labels(case, pool), labeler="oracle")
+            initial = np.array([p["paper_index"] < 10 for p in pool.provenance])
         for seed in args.seeds:
-            for strategy in ("disagreement", "random"):
-                rows += [{"case": name, **row} for row in
-                         run(case, pool, initial, strategy, args.rounds, args.per_round, seed)]  # fmt: skip
+            if args.pool == "walks":
+                pool, initial = walk_pool(case, args.walks, args.walk_steps, args.step_size, seed)
+            for strategy in args.strategies:
+                rows += [{"case": name, **row} for row in run(
+                    case, pool, initial, strategy, args.rounds, args.per_round, seed,
+                    args.tiebreak)]  # fmt: skip
     print()
     print(
         "| case | strategy | labels | error mean (worst) | held-out MCR mean (worst) | width mean |"
     )
     print("|---|---|---|---|---|---|")
     for name in args.cases:
-        for strategy in ("disagreement", "random"):
+        for strategy in args.strategies:
             for r in range(args.rounds + 1):
                 sel = [
                     x for x in rows if (x["case"], x["strategy"], x["round"]) == (name, strategy, r)

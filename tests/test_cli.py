@@ -109,3 +109,17 @@ def test_run_trains_the_baselines_unless_told_not_to():
         assert settings_from_args(args, "circle", 0).baselines is expected, extra
     # on --resume, only a flag that is given changes the run's setting
     assert parser.parse_args(["run", "--resume", "runs/x"]).baselines is None
+    # the query criterion reaches the settings; a resumed run refuses it
+    args = parser.parse_args(["run", "circle", "--query-criterion", "entropy"])
+    assert settings_from_args(args, "circle", 0).query_criterion == "entropy"
+    assert (
+        settings_from_args(parser.parse_args(["run", "circle"]), "circle", 0).query_criterion
+        == "spread"
+    )
+    from cospec.cli.run_cmd import refuse_fixed_options
+    from cospec.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="--query-criterion does not apply with --resume"):
+        refuse_fixed_options(
+            parser.parse_args(["run", "--resume", "runs/x", "--query-criterion", "spread"])
+        )

@@ -71,6 +71,65 @@ def test_no_query_is_asked_about_rollouts_the_version_space_agrees_on():
     assert out["queries"] == [19] and out["pool_disagreeing"] == 1
 
 
+def band_space(m: int = 40) -> VersionSpace:
+    """Members of G(not(x < a or x > b)): a pinned to 2 cm, b anywhere in [0.5, 1.5]."""
+    rng = np.random.default_rng(0)
+    members = np.c_[rng.uniform(-1.21, -1.19, m), rng.uniform(0.5, 1.5, m)]
+    lo, hi = members.min(0), members.max(0)
+    return VersionSpace(("a", "b"), members, dict(zip("ab", lo)), dict(zip("ab", hi)),
+                        0.0, 0.0, m, 0)  # fmt: skip
+
+
+def test_the_spread_criterion_asks_where_a_parameter_is_loose_not_where_members_split_evenly():
+    template = stl.parse("G(not((x < a) or (x > b)))", ["x", "y"])
+    fitted = template.bind(a=-1.2, b=1.0)
+    # trace 0 reaches x = -1.2 (halves the members by a: 1 bit, 2 cm of spread); trace 1
+    # reaches x = 1.35 (cuts off the 15% of members with b above it: far less entropy, most
+    # of the spread); trace 2 stays inside everything
+    ends = [(-1.2, 0.0), (0.0, 1.35), (0.0, 0.2)]
+    xs = np.array([np.linspace(lo, hi, 20) for lo, hi in ends])
+    pool = TraceSet(("x", "y"), np.stack([xs, np.zeros_like(xs)], -1))
+    own = np.zeros(3, bool)
+    space = band_space()
+    ent = select_queries(pool, own, 0, 1, space, template, fitted, seed=0, criterion="entropy")
+    spr = select_queries(pool, own, 0, 1, space, template, fitted, seed=0, criterion="spread",
+                         scale=[4.0, 4.0])  # fmt: skip
+    assert ent["queries"] == [0] and ent["criterion"] == "entropy"
+    assert spr["queries"] == [1] and spr["criterion"] == "spread"
+    assert 0.0 < spr["spread_left"][0] < 1.0
+    # both criteria ask only what cuts: trace 2 never, and no more than the two that do
+    both = select_queries(pool, own, 0, 3, space, template, fitted, seed=0, criterion="spread")
+    assert sorted(both["queries"]) == [0, 1]
+    assert both["spread_left"][1] < both["spread_left"][0]
+    with pytest.raises(ConfigError, match="query_criterion must be one of"):
+        select_queries(pool, own, 0, 1, space, template, fitted, seed=0, criterion="variance")
+
+
+def test_spread_steering_goes_to_the_hazard_left_free_before_the_edges_of_a_pinned_one():
+    # hazard 1 pinned at (1, 1) within 2 cm; hazard 2 anywhere on y = -1, x in [-1.5, 0.5]
+    template = stl.parse(
+        "G(not((sqrt((x - cx1)**2 + (y - cy1)**2) < 0.3) or "
+        "(sqrt((x - cx2)**2 + (y - cy2)**2) < 0.3)))", ["x", "y"],
+    )  # fmt: skip
+    rng = np.random.default_rng(1)
+    m = 40
+    members = np.c_[1.0 + rng.uniform(-0.02, 0.02, (m, 2)), rng.uniform(-1.5, 0.5, m),
+                    np.full(m, -1.0)]  # fmt: skip
+    names = ("cx1", "cy1", "cx2", "cy2")
+    space = VersionSpace(names, members, dict(zip(names, members.min(0))),
+                         dict(zip(names, members.max(0))), 0.0, 0.0, m, 0)  # fmt: skip
+    fitted = template.bind(cx1=1.0, cy1=1.0, cx2=-0.5, cy2=-1.0)
+    args = (space, template, fitted, ("x", "y"), (-2, 2), (-2, 2), 1)
+    share = steer_targets(*args, spacing=0.4, clearance=0.0, criterion="entropy")
+    spread = steer_targets(*args, spacing=0.4, clearance=0.0, criterion="spread",
+                           scale=[4.0] * 4)  # fmt: skip
+    # the share ranks the pinned hazard's rim first (nearly every member sees it)
+    assert np.hypot(share[0]["x"] - 1.0, share[0]["y"] - 1.0) < 0.45
+    # the spread goes where hazard 2 may be and the fit does not put it
+    assert abs(spread[0]["y"] + 1.0) < 0.35 and spread[0]["x"] < 0.8
+    assert np.hypot(spread[0]["x"] + 0.5, spread[0]["y"] + 1.0) > 0.3 - 1e-9
+
+
 def test_without_a_version_space_queries_go_nearest_the_fitted_boundary():
     pool = speed_traces([1.0, 2.9, 3.05, 4.0, 2.0, 2.0])
     own = np.array([0, 0, 0, 0, 1, 1], bool)
@@ -143,3 +202,8 @@ def test_query_settings_errors_name_the_field():
     assert LoopSettings(case="circle").pool_noise_hold == 25 and old.pool_noise_hold == 1
     with pytest.raises(ConfigError, match="pool_noise_hold must be a positive integer"):
         LoopSettings(**base, pool_noise_hold=0)
+    # the query criterion: spread now, the partition entropy for settings from before it
+    assert LoopSettings(**base).query_criterion == "spread"
+    assert LoopSettings.from_dict({"case": "goal"}).query_criterion == "entropy"
+    with pytest.raises(ConfigError, match="query_criterion must be one of spread, entropy"):
+        LoopSettings(**base, query_criterion="variance")

@@ -62,6 +62,9 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    "every one of --rollouts")  # fmt: skip
     q.add_argument("--n-queries", type=int, default=None,
                    help="disagreement: pool rollouts asked about per iteration (default 6)")  # fmt: skip
+    q.add_argument("--query-criterion", choices=("spread", "entropy"), default=None,
+                   help="disagreement: spread (default) asks what leaves the version space's "
+                   "parameters least spread; entropy what splits its members most evenly")  # fmt: skip
     q.add_argument("--alpha-sample", type=int, default=None,
                    help="disagreement: random policy rollouts labelled for alpha (default 10)")  # fmt: skip
     q.add_argument("--alpha-every-iteration", action="store_true", default=None,
@@ -225,7 +228,7 @@ _FIXED_ON_RESUME = {
     "later_steps": "--later-steps", "rollouts": "--rollouts", "eval_episodes": "--eval-episodes",
     "checkpoint_every": "--checkpoint-every", "animate_every": "--animate",
     "initial_traces": "--initial-traces", "queries": "--queries", "n_queries": "--n-queries",
-    "alpha_sample": "--alpha-sample", "alpha_every_iteration": "--alpha-every-iteration",
+    "query_criterion": "--query-criterion", "alpha_sample": "--alpha-sample", "alpha_every_iteration": "--alpha-every-iteration",
     "pool_factor": "--pool-factor", "pool_steer": "--pool-steer", "stop_rule": "--stop-rule",
     "stop_width": "--stop-width", "fit_tiebreak": "--tiebreak",
 }  # fmt: skip
@@ -249,6 +252,7 @@ def query_overrides(args: argparse.Namespace) -> dict:
     out = {
         "queries": args.queries,
         "n_queries": args.n_queries,
+        "query_criterion": args.query_criterion,
         "alpha_sample": args.alpha_sample,
         "alpha_every_iteration": args.alpha_every_iteration,
         "pool_factor": args.pool_factor,

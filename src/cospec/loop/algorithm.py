@@ -302,7 +302,14 @@ class Run:
         return steer_targets(
             fit.space, self.template, fit.formula, self.case.signals,
             tuple(scene["xlim"]), tuple(scene["ylim"]), s.pool_steer,
+            criterion=s.query_criterion, scale=self.parameter_ranges(fit),
         )  # fmt: skip
+
+    def parameter_ranges(self, fit) -> list[float] | None:
+        """The bounds' range of each parameter of ``fit``'s version space, in its order."""
+        if fit is None or fit.space is None:
+            return None
+        return [hi - lo for lo, hi in (fit.bounds[n] for n in fit.space.names)]
 
     def choose(self, k: int, pool: TraceSet, fit, labels_so_far: int) -> dict[str, Any]:
         """Which pool rollouts are labelled in iteration ``k`` (``queries.json``, cached)."""
@@ -323,6 +330,7 @@ class Run:
             chosen = select_queries(
                 pool, own_mask(pool), max(n_alpha, 1), n_q, fit.space, self.template, fit.formula,
                 seed=s.seed * FIT_SEED + k, alpha_only_without_queries=not s.alpha_always,
+                criterion=s.query_criterion, scale=self.parameter_ranges(fit),
             )  # fmt: skip
         write_json(path, chosen)
         return chosen

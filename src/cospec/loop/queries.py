@@ -42,16 +42,28 @@ from cospec.traces import TraceSet
 
 __all__ = [
     "QUERY_RULES",
+    "QUERY_CRITERIA",
     "STOP_RULES",
     "format_alpha",
     "pool_plan",
     "select_queries",
     "steer_targets",
     "partition_entropy",
+    "spread_removed",
 ]
 
 QUERY_RULES = ("disagreement", "all")
+QUERY_CRITERIA = ("spread", "entropy")
 STOP_RULES = ("spec", "paper")
+
+
+def _check_criterion(criterion: str) -> None:
+    if criterion not in QUERY_CRITERIA:
+        from cospec.errors import ConfigError
+
+        raise ConfigError(
+            f"query_criterion must be one of {', '.join(QUERY_CRITERIA)}, got {criterion!r}"
+        )
 
 
 def format_alpha(alpha: float | None, missing: str = "-") -> str:
@@ -90,6 +102,8 @@ def steer_targets(
     spacing: float = 0.5,
     grid: int = 41,
     clearance: float = 0.2,
+    criterion: str = "entropy",
+    scale: Any = None,
 ) -> list[dict[str, float]]:
     """Up to ``n`` places to steer rollouts to (goal cases): points of the plane where the
     version space's members most often see a violation while the fitted formula sees none.
@@ -100,7 +114,13 @@ def steer_targets(
     ``ylim``, taken greedily by score, at least ``spacing`` apart; points no member disputes are
     never taken, nor points within ``clearance`` of the fitted formula's violations (where a
     shielded policy could not go: its shield keeps a margin from them). Each entry: ``x``,
-    ``y`` and ``score`` (the share of members that see a violation there)."""
+    ``y`` and ``score``. With ``criterion`` "entropy" the score is the share of members that
+    see a violation there; with "spread" it is the share of the members' parameter spread
+    (``scale`` as in :func:`select_queries`) that a label there would remove, were the
+    rollout's label to split the members as that point does: a hazard the labels leave free
+    to roam a large region then draws the rollouts before the edges of hazards already pinned
+    to a few centimetres, which the share alone ranks first."""
+    _check_criterion(criterion)
     if space is None or not len(space.members) or n <= 0:
         return []
     if tuple(signals[:2]) != ("x", "y"):
@@ -114,9 +134,17 @@ def steer_targets(
     states = np.zeros((len(pts), 1, len(signals)))
     states[:, 0, :2] = pts
     probe = TraceSet(tuple(signals), states)
-    unsafe_share = 1.0 - space.predictions(template, probe).mean(axis=0)
+    safe = space.predictions(template, probe)  # (members, points)
+    unsafe_share = 1.0 - safe.mean(axis=0)
+    if criterion == "spread":
+        X = np.asarray(space.members, dtype=np.float64)
+        if scale is not None:
+            X = X / np.asarray(scale, dtype=np.float64)
+        value = spread_removed(safe.T, X)
+    else:
+        value = unsafe_share
     fitted_safe = np.asarray(stl.robustness(fitted, states)) > clearance
-    score = np.where(fitted_safe, unsafe_share, 0.0)
+    score = np.where(fitted_safe & (unsafe_share > 0.0), value, 0.0)
     chosen: list[dict[str, float]] = []
     for j in np.argsort(-score, kind="stable"):
         if score[j] <= 0.0 or len(chosen) >= n:
@@ -145,6 +173,8 @@ def select_queries(
     fitted: Any,
     seed: int,
     alpha_only_without_queries: bool = False,
+    criterion: str = "entropy",
+    scale: Any = None,
 ) -> dict[str, Any]:
     """Indices into ``pool`` of the alpha sample and of the queries, with their scores.
 
@@ -153,7 +183,13 @@ def select_queries(
     (a Formula) the members bind; ``fitted``: the bound fitted formula.
     ``alpha_only_without_queries``: the queries are picked from the whole pool, and the alpha
     sample is kept only when none is asked (``alpha_skipped`` says so otherwise).
+    ``criterion``: "entropy" picks what splits the members into the most equally likely parts;
+    "spread" what leaves the least spread of their parameters within the parts (the expected
+    squared distance of a member from the mean of its part, in parameters divided by ``scale``,
+    the bounds' ranges in ``space.names`` order; None: as they are). Both stop once no
+    candidate cuts further.
     """
+    _check_criterion(criterion)
     rng = np.random.default_rng([seed, 55])
     own_idx = np.flatnonzero(own)
     alpha = np.sort(rng.choice(own_idx, size=min(n_alpha, own_idx.size), replace=False))
@@ -175,7 +211,14 @@ def select_queries(
     chosen: list[int] = []
     gains: list[float] = []
     current = 0.0
-    for _ in range(min(n_queries, rest.size)):
+    if criterion == "spread" and pred.shape[1]:
+        X = np.asarray(space.members, dtype=np.float64)
+        if scale is not None:
+            X = X / np.asarray(scale, dtype=np.float64)
+        chosen, spread = _spread_picks(pred, X, n_queries, near, jitter)
+        gains = [partition_entropy(pred[chosen[: i + 1]].T) for i in range(len(chosen))]
+        gains = list(np.diff([0.0] + gains))
+    for _ in range(min(n_queries, rest.size) if criterion == "entropy" else 0):
         best, best_key = -1, None
         for j in range(rest.size):
             if j in chosen:
@@ -198,7 +241,63 @@ def select_queries(
         "queries": [int(rest[j]) for j in chosen],
         "disagreement": [float(disagree[j]) for j in chosen],
         "entropy_gain_bits": [float(g) for g in gains],
+        "criterion": criterion,
+        **({"spread_left": spread} if criterion == "spread" and pred.shape[1] else {}),
         # over the whole pool, alpha sample included; None without a version space
         "pool_disagreeing": None if pool_disagree is None else int(np.sum(pool_disagree > 0)),
         "pool_size": len(pool),
     }
+
+
+def spread_removed(pred: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Per row of ``pred`` ((n, m) bool), the share of the members' spread (summed squared
+    distance of the rows of ``X`` from their mean) that splitting the members by it removes."""
+    total = _split_sse(np.zeros((1, X.shape[0])), X, np.zeros(X.shape[0], dtype=int))[0]
+    if total <= 0.0:
+        return np.zeros(pred.shape[0])
+    after = _split_sse(pred.astype(np.float64), X, np.zeros(X.shape[0], dtype=int))
+    return np.clip(1.0 - after / total, 0.0, 1.0)
+
+
+def _sse(n: np.ndarray, total: np.ndarray, squares: np.ndarray) -> np.ndarray:
+    """Summed squared distance from the mean of sets given their size, sum and sum of squares."""
+    return squares - (total * total).sum(axis=-1) / np.maximum(n, 1)
+
+
+def _split_sse(P: np.ndarray, X: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Spread of the members ``X`` (m, k) within their ``cells`` (m,) once each cell is split
+    by each row of ``P`` ((n, m), 1 = predicts safe): summed over the parts, (n,)."""
+    sq = (X * X).sum(axis=1)
+    onehot = np.eye(cells.max() + 1)[cells]  # (m, c)
+    n_c, s_c, q_c = onehot.sum(axis=0), onehot.T @ X, onehot.T @ sq
+    n_a = P @ onehot  # (n, c): members of each cell on the candidate's safe side
+    s_a = np.einsum("jm,mc,mk->jck", P, onehot, X, optimize=True)
+    q_a = P @ (onehot * sq[:, None])
+    return (_sse(n_a, s_a, q_a) + _sse(n_c - n_a, s_c - s_a, q_c - q_a)).sum(axis=1)
+
+
+def _spread_picks(
+    pred: np.ndarray, X: np.ndarray, n_queries: int, near: np.ndarray, jitter: np.ndarray
+) -> tuple[list[int], list[float]]:
+    """Greedy picks (rows of ``pred``, (n, m) bool) that leave the members ``X`` (m, k) the least
+    spread within the parts their predictions cut them into; the share of the spread left after
+    each pick. Equal picks go to the smallest ``near``, then the largest ``jitter``."""
+    cells = np.zeros(X.shape[0], dtype=int)
+    total = float(_split_sse(np.zeros((1, X.shape[0])), X, cells)[0])
+    current = total
+    chosen: list[int] = []
+    left: list[float] = []
+    P = pred.astype(np.float64)
+    for _ in range(min(n_queries, pred.shape[0])):
+        after = _split_sse(P, X, cells)
+        after[chosen] = np.inf
+        best = int(np.lexsort((-jitter, near, np.round(after, 12)))[0])
+        if not after[best] < current - 1e-12 * max(total, 1e-300):
+            break  # no candidate cuts the members further
+        chosen.append(best)
+        current = float(after[best])
+        left.append(current / total if total > 0 else 0.0)
+        _, cells = np.unique(np.stack([cells, pred[best].astype(int)], 1), axis=0,
+                             return_inverse=True)  # fmt: skip
+        cells = cells.reshape(-1)
+    return chosen, left

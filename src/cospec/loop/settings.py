@@ -9,7 +9,7 @@ from typing import Any
 from cospec.envs.case import FIT_METHODS, PRESET_NAMES
 from cospec.errors import ConfigError
 from cospec.loop.choice import POLICY_RULES
-from cospec.loop.queries import QUERY_RULES, STOP_RULES
+from cospec.loop.queries import QUERY_CRITERIA, QUERY_RULES, STOP_RULES
 from cospec.mining.problem import TIEBREAKS
 
 PRESETS = PRESET_NAMES
@@ -53,6 +53,10 @@ class LoopSettings:
     queries: str = "disagreement"  # who is asked: disagreement (version-space queries from a
     # pool plus a random alpha sample of the policy's rollouts) | all (the paper's: all n_R)
     n_queries: int = 6  # disagreement: rollouts chosen from the pool per iteration
+    query_criterion: str = "spread"  # disagreement: how queries and steered goals are chosen:
+    # spread (what leaves the least spread of the version space's parameters, in the bounds'
+    # units) | entropy (what splits its members into the most equally likely parts);
+    # benchmarks/query_selection.py, docs/mining.md
     alpha_sample: int = 10  # disagreement: random policy rollouts labelled to estimate alpha
     # (at most ``rollouts``, the policy's own rollouts it is drawn from)
     alpha_every_iteration: bool = False  # disagreement: label the alpha sample in every
@@ -130,6 +134,11 @@ class LoopSettings:
             raise ConfigError(
                 f"queries must be one of {', '.join(QUERY_RULES)}, got {self.queries!r}"
             )
+        if self.query_criterion not in QUERY_CRITERIA:
+            raise ConfigError(
+                f"query_criterion must be one of {', '.join(QUERY_CRITERIA)}, "
+                f"got {self.query_criterion!r}"
+            )
         if self.stop_rule not in STOP_RULES:
             raise ConfigError(
                 f"stop_rule must be one of {', '.join(STOP_RULES)}, got {self.stop_rule!r}"
@@ -191,7 +200,8 @@ class LoopSettings:
         pool's noise was held keeps independent draws, one written before the alpha sample
         could be left out keeps it in every iteration, one written before the final policy was
         chosen hands back the last, one written before steered rollouts went on to their goal's
-        centre ends them where the task counts the goal reached, so a run resumes as it began."""
+        centre ends them where the task counts the goal reached, one written before the query
+        criterion was a setting keeps the partition entropy, so a run resumes as it began."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -208,6 +218,8 @@ class LoopSettings:
             data = {"final_policy": "last", **data}
         if "pool_steer_reach" not in data:
             data = {"pool_steer_reach": None, **data}
+        if "query_criterion" not in data:
+            data = {"query_criterion": "entropy", **data}
         return cls(**data)
 
     @property

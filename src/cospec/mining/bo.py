@@ -134,8 +134,8 @@ def bo_minimize(
     span = hi - lo
     run = BORun(X=np.zeros((0, k)), y=np.zeros(0))
 
-    def evaluate(U: np.ndarray, phase: str) -> None:
-        X = lo + U * span
+    def evaluate(U: np.ndarray, phase: str, X: np.ndarray | None = None) -> None:
+        X = lo + U * span if X is None else X  # X: points given in original units, as they are
         t0 = time.perf_counter()
         y = np.asarray(objective(X), dtype=np.float64).reshape(-1)
         run.objective_s += time.perf_counter() - t0
@@ -145,7 +145,7 @@ def bo_minimize(
 
     warm = warm_points(x0, lo, hi, n_init)
     if len(warm):
-        evaluate((warm - lo) / span, "warm")
+        evaluate((warm - lo) / span, "warm", X=warm)  # exactly: not through the unit cube
     if n_init > len(warm):
         evaluate(initial_design(n_init - len(warm), k, seed, s.design), "init")
     n_steps = budget - n_init
