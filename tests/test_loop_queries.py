@@ -38,14 +38,16 @@ def test_partition_entropy_counts_equally_likely_cells():
     assert partition_entropy(both) == pytest.approx(2.0)
 
 
-def test_queries_cut_the_version_space_at_spread_places_and_alpha_is_own_rollouts():
+@pytest.mark.parametrize("criterion", ["spread", "entropy"])
+def test_queries_cut_the_version_space_at_spread_places_and_alpha_is_own_rollouts(criterion):
     peaks = np.r_[np.linspace(1.0, 5.0, 41), np.full(10, 2.0)]
     pool = speed_traces(peaks)
     own = np.zeros(len(pool), bool)
     own[-10:] = True  # the policy's own rollouts (peak 2.0: safe, no disagreement)
     template = stl.parse(CHEETAH, ["x", "v_x"])
     fitted = template.bind(u_max=3.0)
-    out = select_queries(pool, own, 4, 3, interval_space(2.5, 4.0), template, fitted, seed=0)
+    space = interval_space(2.5, 4.0)
+    out = select_queries(pool, own, 4, 3, space, template, fitted, seed=0, criterion=criterion)
     assert len(out["alpha"]) == 4 and all(own[i] for i in out["alpha"])
     assert not set(out["alpha"]) & set(out["queries"])
     q = peaks[out["queries"]]
@@ -53,7 +55,7 @@ def test_queries_cut_the_version_space_at_spread_places_and_alpha_is_own_rollout
     assert abs(q[0] - 3.25) < 0.15  # the first cut halves the interval
     assert np.min(np.diff(np.sort(q))) > 0.2  # later cuts elsewhere, not again at the middle
     assert out["entropy_gain_bits"][0] == pytest.approx(1.0, abs=0.05)
-    again = select_queries(pool, own, 4, 3, interval_space(2.5, 4.0), template, fitted, seed=0)
+    again = select_queries(pool, own, 4, 3, space, template, fitted, seed=0, criterion=criterion)
     assert again == out  # reproducible from the seed
 
 

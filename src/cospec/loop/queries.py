@@ -4,19 +4,25 @@ Query selection (``queries="disagreement"``, the default). Each iteration rolls 
 ``pool_factor * rollouts`` candidates: ``rollouts`` of the policy as it is (deterministic) and
 the rest with exploration noise on the actions (``pool_noise`` levels, evenly), which wander
 towards the edges of what the policy keeps safe; on goal cases ``pool_steer`` more start with
-their goal placed where the version space disputes a hazard (``steer_targets``). The person
+their goal placed where the version space disputes a hazard (``steer_targets``, ranked by the
+same criterion). The person
 labels
 
 - ``alpha_sample`` of the policy's own rollouts drawn at random: alpha is estimated from these
   alone, so it stays an unbiased estimate of the policy's safe fraction; and
-- ``n_queries`` rollouts from the rest of the pool chosen greedily to split the fit's version
-  space into as many equally likely parts as possible: each pick maximises the entropy of the
-  partition of the version-space members by their predictions on the traces picked so far.
-  The first pick is the trace the members disagree on most; later picks cut the members
-  where the earlier ones did not, so a one-parameter interval is cut at spread quantiles
-  rather than several times at its middle. Equal picks go to the trace nearest the fitted
-  boundary (smallest |robustness| under the fitted parameters). A query is asked only if it
-  splits the members further: when no pool rollout does, none is asked.
+- ``n_queries`` rollouts from the rest of the pool chosen greedily to cut the fit's version
+  space. The members are cut into parts by their predictions on the traces picked so far, and
+  each pick is the trace that leaves the least spread of the members' parameters within the
+  parts (``criterion="spread"``, the default: the summed squared distance of each member from
+  the mean of its part, in units of the bounds' ranges) or that splits them into the most
+  equally likely parts (``"entropy"``: the partition's entropy). Either way, later picks cut
+  where the earlier ones did not, so a one-parameter interval is cut at spread places rather
+  than several times at its middle. The two differ where one parameter is pinned to
+  centimetres and another free over metres (a hazard no label has placed): an even split of
+  the pinned one is worth a whole bit to the entropy and next to nothing to the spread, which
+  asks about the free one first. Equal picks go to the trace nearest the fitted boundary
+  (smallest |robustness| under the fitted parameters). A query is asked only if it cuts the
+  members further: when no pool rollout does, none is asked.
 
 Under the specification stop rule, an iteration whose fit is already narrower than
 ``stop_width`` asks no queries: only the alpha sample is left to learn.
@@ -102,11 +108,11 @@ def steer_targets(
     spacing: float = 0.5,
     grid: int = 41,
     clearance: float = 0.2,
-    criterion: str = "entropy",
+    criterion: str = "spread",
     scale: Any = None,
 ) -> list[dict[str, float]]:
-    """Up to ``n`` places to steer rollouts to (goal cases): points of the plane where the
-    version space's members most often see a violation while the fitted formula sees none.
+    """Up to ``n`` places to steer rollouts to (goal cases): points of the plane where
+    version-space members see a violation while the fitted formula sees none, best first.
 
     A rollout sent there by a goal-seeking policy (whose shield keeps it out of the fitted
     formula's violations only) settles what the members dispute: its label tells whether
@@ -136,13 +142,7 @@ def steer_targets(
     probe = TraceSet(tuple(signals), states)
     safe = space.predictions(template, probe)  # (members, points)
     unsafe_share = 1.0 - safe.mean(axis=0)
-    if criterion == "spread":
-        X = np.asarray(space.members, dtype=np.float64)
-        if scale is not None:
-            X = X / np.asarray(scale, dtype=np.float64)
-        value = spread_removed(safe.T, X)
-    else:
-        value = unsafe_share
+    value = spread_removed(safe.T, _scaled(space, scale)) if criterion == "spread" else unsafe_share
     fitted_safe = np.asarray(stl.robustness(fitted, states)) > clearance
     score = np.where(fitted_safe & (unsafe_share > 0.0), value, 0.0)
     chosen: list[dict[str, float]] = []
@@ -173,7 +173,7 @@ def select_queries(
     fitted: Any,
     seed: int,
     alpha_only_without_queries: bool = False,
-    criterion: str = "entropy",
+    criterion: str = "spread",
     scale: Any = None,
 ) -> dict[str, Any]:
     """Indices into ``pool`` of the alpha sample and of the queries, with their scores.
@@ -183,11 +183,10 @@ def select_queries(
     (a Formula) the members bind; ``fitted``: the bound fitted formula.
     ``alpha_only_without_queries``: the queries are picked from the whole pool, and the alpha
     sample is kept only when none is asked (``alpha_skipped`` says so otherwise).
-    ``criterion``: "entropy" picks what splits the members into the most equally likely parts;
-    "spread" what leaves the least spread of their parameters within the parts (the expected
+    ``criterion``: "spread" (the default) picks what leaves the least spread of their parameters within the parts (the expected
     squared distance of a member from the mean of its part, in parameters divided by ``scale``,
-    the bounds' ranges in ``space.names`` order; None: as they are). Both stop once no
-    candidate cuts further.
+    the bounds' ranges in ``space.names`` order; None: as they are); "entropy" what splits the
+    members into the most equally likely parts. Both stop once no candidate cuts further.
     """
     _check_criterion(criterion)
     rng = np.random.default_rng([seed, 55])
@@ -208,19 +207,42 @@ def select_queries(
         pred = np.zeros((rest.size, 0), dtype=bool)
         disagree = np.zeros(rest.size)
         pool_disagree = None
+    spread = None
+    if criterion == "spread" and pred.shape[1]:
+        chosen, spread = _spread_picks(pred, _scaled(space, scale), n_queries, near, jitter)
+        cut = [partition_entropy(pred[chosen[: i + 1]].T) for i in range(len(chosen))]
+        gains = list(np.diff([0.0] + cut))
+    else:  # the entropy, or without a version space the traces nearest the fitted boundary
+        chosen, gains = _entropy_picks(pred, n_queries, near, jitter)
+    skipped = alpha_only_without_queries and bool(chosen)
+    if skipped:  # the loop cannot stop after an iteration that asks: no alpha to spend on it
+        alpha = alpha[:0]
+    return {
+        "alpha": [int(i) for i in alpha],
+        **({"alpha_skipped": "queries asked: the loop cannot stop after them"} if skipped else {}),
+        "queries": [int(rest[j]) for j in chosen],
+        "disagreement": [float(disagree[j]) for j in chosen],
+        "entropy_gain_bits": [float(g) for g in gains],
+        "criterion": criterion,
+        **({"spread_left": spread} if spread is not None else {}),
+        # over the whole pool, alpha sample included; None without a version space
+        "pool_disagreeing": None if pool_disagree is None else int(np.sum(pool_disagree > 0)),
+        "pool_size": len(pool),
+    }
+
+
+def _entropy_picks(
+    pred: np.ndarray, n_queries: int, near: np.ndarray, jitter: np.ndarray
+) -> tuple[list[int], list[float]]:
+    """Greedy picks (rows of ``pred``, (n, m) bool) that most raise the entropy of the
+    members' partition, and each pick's gain in bits; with no members (m = 0), the rows of
+    smallest ``near``. Equal picks go to the smallest ``near``, then the largest ``jitter``."""
     chosen: list[int] = []
     gains: list[float] = []
     current = 0.0
-    if criterion == "spread" and pred.shape[1]:
-        X = np.asarray(space.members, dtype=np.float64)
-        if scale is not None:
-            X = X / np.asarray(scale, dtype=np.float64)
-        chosen, spread = _spread_picks(pred, X, n_queries, near, jitter)
-        gains = [partition_entropy(pred[chosen[: i + 1]].T) for i in range(len(chosen))]
-        gains = list(np.diff([0.0] + gains))
-    for _ in range(min(n_queries, rest.size) if criterion == "entropy" else 0):
+    for _ in range(min(n_queries, pred.shape[0])):
         best, best_key = -1, None
-        for j in range(rest.size):
+        for j in range(pred.shape[0]):
             if j in chosen:
                 continue
             h = partition_entropy(pred[chosen + [j]].T) if pred.shape[1] else 0.0
@@ -232,21 +254,13 @@ def select_queries(
         chosen.append(best)
         gains.append(best_key[0] - current)
         current = best_key[0]
-    skipped = alpha_only_without_queries and bool(chosen)
-    if skipped:  # the loop cannot stop after an iteration that asks: no alpha to spend on it
-        alpha = alpha[:0]
-    return {
-        "alpha": [int(i) for i in alpha],
-        **({"alpha_skipped": "queries asked: the loop cannot stop after them"} if skipped else {}),
-        "queries": [int(rest[j]) for j in chosen],
-        "disagreement": [float(disagree[j]) for j in chosen],
-        "entropy_gain_bits": [float(g) for g in gains],
-        "criterion": criterion,
-        **({"spread_left": spread} if criterion == "spread" and pred.shape[1] else {}),
-        # over the whole pool, alpha sample included; None without a version space
-        "pool_disagreeing": None if pool_disagree is None else int(np.sum(pool_disagree > 0)),
-        "pool_size": len(pool),
-    }
+    return chosen, gains
+
+
+def _scaled(space: Any, scale: Any) -> np.ndarray:
+    """The version space's members, each parameter divided by its ``scale`` (None: as they are)."""
+    X = np.asarray(space.members, dtype=np.float64)
+    return X if scale is None else X / np.asarray(scale, dtype=np.float64)
 
 
 def spread_removed(pred: np.ndarray, X: np.ndarray) -> np.ndarray:
