@@ -228,7 +228,8 @@ _FIXED_ON_RESUME = {
     "later_steps": "--later-steps", "rollouts": "--rollouts", "eval_episodes": "--eval-episodes",
     "checkpoint_every": "--checkpoint-every", "animate_every": "--animate",
     "initial_traces": "--initial-traces", "queries": "--queries", "n_queries": "--n-queries",
-    "query_criterion": "--query-criterion", "alpha_sample": "--alpha-sample", "alpha_every_iteration": "--alpha-every-iteration",
+    "query_criterion": "--query-criterion", "alpha_sample": "--alpha-sample",
+    "alpha_every_iteration": "--alpha-every-iteration",
     "pool_factor": "--pool-factor", "pool_steer": "--pool-steer", "stop_rule": "--stop-rule",
     "stop_width": "--stop-width", "fit_tiebreak": "--tiebreak",
 }  # fmt: skip

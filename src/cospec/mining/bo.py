@@ -134,8 +134,8 @@ def bo_minimize(
     span = hi - lo
     run = BORun(X=np.zeros((0, k)), y=np.zeros(0))
 
-    def evaluate(U: np.ndarray, phase: str, X: np.ndarray | None = None) -> None:
-        X = lo + U * span if X is None else X  # X: points given in original units, as they are
+    def evaluate(X: np.ndarray, phase: str) -> None:
+        """Evaluate and log points ``X`` given in original units."""
         t0 = time.perf_counter()
         y = np.asarray(objective(X), dtype=np.float64).reshape(-1)
         run.objective_s += time.perf_counter() - t0
@@ -145,9 +145,9 @@ def bo_minimize(
 
     warm = warm_points(x0, lo, hi, n_init)
     if len(warm):
-        evaluate((warm - lo) / span, "warm", X=warm)  # exactly: not through the unit cube
+        evaluate(warm, "warm")  # as given: through the unit cube they would move by an ulp
     if n_init > len(warm):
-        evaluate(initial_design(n_init - len(warm), k, seed, s.design), "init")
+        evaluate(lo + initial_design(n_init - len(warm), k, seed, s.design) * span, "init")
     n_steps = budget - n_init
     if n_steps <= 0:
         return run
@@ -176,7 +176,7 @@ def bo_minimize(
             run.gp_fits += int(fitted)
             run.model_s += time.perf_counter() - t0
             best_before = run.y.min()
-            evaluate(U[None, :], "bo" if box is None else "bo-local")
+            evaluate(lo + U[None, :] * span, "bo" if box is None else "bo-local")
             if box is not None:
                 stale = 0 if run.y[-1] < best_before else stale + 1
                 if stale >= s.local_patience:
