@@ -183,10 +183,11 @@ def select_queries(
     (a Formula) the members bind; ``fitted``: the bound fitted formula.
     ``alpha_only_without_queries``: the queries are picked from the whole pool, and the alpha
     sample is kept only when none is asked (``alpha_skipped`` says so otherwise).
-    ``criterion``: "spread" (the default) picks what leaves the least spread of their parameters within the parts (the expected
-    squared distance of a member from the mean of its part, in parameters divided by ``scale``,
-    the bounds' ranges in ``space.names`` order; None: as they are); "entropy" what splits the
-    members into the most equally likely parts. Both stop once no candidate cuts further.
+    ``criterion``: "spread" (the default) picks what leaves the members' parameters least
+    spread within the parts (the summed squared distance of a member from the mean of its part,
+    parameters divided by ``scale``, the bounds' ranges in ``space.names`` order; None: as they
+    are); "entropy" what splits the members into the most equally likely parts. Both stop once
+    no candidate cuts further.
     """
     _check_criterion(criterion)
     rng = np.random.default_rng([seed, 55])
