@@ -9,7 +9,7 @@ from pathlib import Path
 from cospec.cli.train_cmd import add_device_option
 from cospec.errors import ConfigError
 from cospec.loop.choice import POLICY_RULES
-from cospec.loop.queries import format_alpha
+from cospec.loop.queries import QUERY_CRITERIA, QUERY_RULES, STOP_RULES, format_alpha
 from cospec.mining.problem import TIEBREAKS
 
 LABELERS = ("oracle", "terminal", "folder", "web")
@@ -56,13 +56,13 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="override one TD3Config field of the preset (repeat), "
                    "e.g. --set hidden_sizes=(64,64) --set torch_threads=1")  # fmt: skip
     q = p.add_argument_group("labels and stopping (docs/run-directory.md)")
-    q.add_argument("--queries", choices=("disagreement", "all"), default=None,
+    q.add_argument("--queries", choices=QUERY_RULES, default=None,
                    help="disagreement (default): ask about the pool rollouts the version space "
                    "disagrees on most plus a random alpha sample; all: the paper's rule, label "
                    "every one of --rollouts")  # fmt: skip
     q.add_argument("--n-queries", type=int, default=None,
                    help="disagreement: pool rollouts asked about per iteration (default 6)")  # fmt: skip
-    q.add_argument("--query-criterion", choices=("spread", "entropy"), default=None,
+    q.add_argument("--query-criterion", choices=QUERY_CRITERIA, default=None,
                    help="disagreement: spread (default) asks what leaves the version space's "
                    "parameters least spread; entropy what splits its members most evenly")  # fmt: skip
     q.add_argument("--alpha-sample", type=int, default=None,
@@ -75,7 +75,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     q.add_argument("--pool-steer", type=int, default=None,
                    help="disagreement, goal cases: pool rollouts steered (by placing the goal) "
                    "where the version space disputes a hazard (default 0)")  # fmt: skip
-    q.add_argument("--stop-rule", choices=("spec", "paper"), default=None,
+    q.add_argument("--stop-rule", choices=STOP_RULES, default=None,
                    help="spec (default): alpha >= delta and the version space narrower than "
                    "--stop-width, or --label-budget spent; paper: alpha >= delta")  # fmt: skip
     q.add_argument("--stop-width", type=float, default=None,

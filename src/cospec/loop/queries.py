@@ -49,6 +49,7 @@ from cospec.traces import TraceSet
 __all__ = [
     "QUERY_RULES",
     "QUERY_CRITERIA",
+    "check_criterion",
     "STOP_RULES",
     "format_alpha",
     "pool_plan",
@@ -63,7 +64,8 @@ QUERY_CRITERIA = ("spread", "entropy")
 STOP_RULES = ("spec", "paper")
 
 
-def _check_criterion(criterion: str) -> None:
+def check_criterion(criterion: str) -> None:
+    """Refuse a ``query_criterion`` that is not one of :data:`QUERY_CRITERIA` (ConfigError)."""
     if criterion not in QUERY_CRITERIA:
         from cospec.errors import ConfigError
 
@@ -126,7 +128,7 @@ def steer_targets(
     rollout's label to split the members as that point does: a hazard the labels leave free
     to roam a large region then draws the rollouts before the edges of hazards already pinned
     to a few centimetres, which the share alone ranks first."""
-    _check_criterion(criterion)
+    check_criterion(criterion)
     if space is None or not len(space.members) or n <= 0:
         return []
     if tuple(signals[:2]) != ("x", "y"):
@@ -189,7 +191,7 @@ def select_queries(
     are); "entropy" what splits the members into the most equally likely parts. Both stop once
     no candidate cuts further.
     """
-    _check_criterion(criterion)
+    check_criterion(criterion)
     rng = np.random.default_rng([seed, 55])
     own_idx = np.flatnonzero(own)
     alpha = np.sort(rng.choice(own_idx, size=min(n_alpha, own_idx.size), replace=False))

@@ -9,7 +9,7 @@ from typing import Any
 from cospec.envs.case import FIT_METHODS, PRESET_NAMES
 from cospec.errors import ConfigError
 from cospec.loop.choice import POLICY_RULES
-from cospec.loop.queries import QUERY_CRITERIA, QUERY_RULES, STOP_RULES
+from cospec.loop.queries import QUERY_RULES, STOP_RULES, check_criterion
 from cospec.mining.problem import TIEBREAKS
 
 PRESETS = PRESET_NAMES
@@ -134,11 +134,7 @@ class LoopSettings:
             raise ConfigError(
                 f"queries must be one of {', '.join(QUERY_RULES)}, got {self.queries!r}"
             )
-        if self.query_criterion not in QUERY_CRITERIA:
-            raise ConfigError(
-                f"query_criterion must be one of {', '.join(QUERY_CRITERIA)}, "
-                f"got {self.query_criterion!r}"
-            )
+        check_criterion(self.query_criterion)
         if self.stop_rule not in STOP_RULES:
             raise ConfigError(
                 f"stop_rule must be one of {', '.join(STOP_RULES)}, got {self.stop_rule!r}"
