@@ -360,7 +360,7 @@ def test_iterations_that_ask_queries_label_no_alpha_sample(tmp_path):
     out = tmp_path / "run"
     s = dict(alpha_sample=2, n_queries=2, pool_factor=2, pool_noise=[0.5], max_iterations=3,
              stop_width=1e-9, label_budget=6 + 2 + 2, initial_traces=_wide_initial(tmp_path),
-             fit_warm_start=True)  # fmt: skip
+             fit_warm_start=True, version_members=24)  # fmt: skip
     summary = run(tiny_settings(**s), out, labeler=CountingLabeler(), progress=False,
                   log=lambda m: None)  # fmt: skip
     rd = RunDir(out)
@@ -388,6 +388,8 @@ def test_iterations_that_ask_queries_label_no_alpha_sample(tmp_path):
     for before, after in zip(fits, fits[1:]):
         warm = [h for h in after["history"] if h["phase"] == "warm"]
         assert 2 <= len(warm) <= 16 and warm[0]["params"] == before["params"]
+    # version_members: the members each fit keeps, that its queries were chosen by
+    assert [len(f["version_space"]["members"]) for f in fits] == [24] * 3
     assert not paper.fit_warm_start and not tiny_settings().fit_warm_start  # off by default
 
 

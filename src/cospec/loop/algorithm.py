@@ -158,7 +158,9 @@ class Run:
             progress=self.progress,
             polish=s.fit_polish,
             tiebreak=s.fit_tiebreak,
-            version_space=VersionSpaceSettings(tolerance=float(s.version_tolerance)),
+            version_space=VersionSpaceSettings(
+                tolerance=float(s.version_tolerance), keep=s.version_members
+            ),
             starts=self.fit_starts(k),
         )
         result.save(path)

@@ -50,6 +50,8 @@ class LoopSettings:
     fit_tiebreak: str = "centre"  # among equally good fits: centre (of the version space) | tight
     # (hug the safe traces) | margin | none (the first found, the paper's); docs/mining.md
     version_tolerance: float = 0.0  # version space: parameters within this rate of the best
+    version_members: int = 64  # version space: members kept on each fit, that queries and
+    # steered goals are chosen by (more: finer cuts, more queries before no rollout splits them)
     queries: str = "disagreement"  # who is asked: disagreement (version-space queries from a
     # pool plus a random alpha sample of the policy's rollouts) | all (the paper's: all n_R)
     n_queries: int = 6  # disagreement: rollouts chosen from the pool per iteration
@@ -94,7 +96,7 @@ class LoopSettings:
             raise ConfigError(f"preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         for name in ("max_iterations", "first_steps", "rollouts", "fit_budget", "fit_n_init",
                      "eval_episodes", "n_queries", "alpha_sample", "pool_factor",
-                     "pool_noise_hold"):  # fmt: skip
+                     "pool_noise_hold", "version_members"):  # fmt: skip
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
