@@ -13,7 +13,10 @@ tie-break) before each round:
 - ``spread``: the same with the spread criterion (least spread of the members' parameters left
   within the parts, in the bounds' units);
 - ``random``: the same number of pool traces drawn at random, the paper's way of spending
-  labels (it labels whatever the policy produced).
+  labels (it labels whatever the policy produced);
+- ``spread-prefix`` (and ``entropy-prefix``): the criterion's picks from the pool and from
+  prefixes of the unsafe traces labelled so far (``unsafe_prefixes``), each prefix labelled by
+  the truth and fitted as a trace of its own: an experiment, not yet a loop option.
 
 After each round the script prints labels used, the parameter error of the fit (max absolute
 error; mean matched centre error for goal), its balanced MCR on the pool traces never
@@ -36,9 +39,9 @@ import numpy as np
 from cospec.envs import get_case, oracle_labels
 from cospec.loop.queries import select_queries
 from cospec.loop.settings import LoopSettings
-from cospec.mining import balanced_mcr, fit, parameter_error
+from cospec.mining import VersionSpaceSettings, balanced_mcr, fit, parameter_error
 from cospec.mining.synthetic import hazard_walks
-from cospec.traces import TraceSet, load_paper_traces
+from cospec.traces import UNSAFE, TraceSet, load_paper_traces
 
 PAPER_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "paper_initial_traces"
 
@@ -50,20 +53,24 @@ def error_of(case, params: dict) -> float:
 
 
 def run(case, pool: TraceSet, initial: np.ndarray, strategy: str, rounds: int, per_round: int,
-        seed: int, tiebreak: str) -> list[dict]:  # fmt: skip
+        seed: int, tiebreak: str, members: int) -> list[dict]:  # fmt: skip
     known = initial.copy()
     rng = np.random.default_rng([seed, 9])
     template = case.template_formula()
     scale = [b - a for a, b in (case.bounds[n] for n in template.parameters)]
     out = []
+    criterion = strategy.removesuffix("-prefix")
+    asked = None  # prefixes asked so far ("-prefix" strategies), with their oracle labels
     for r in range(rounds + 1):
         data = pool.select(known)
+        data = data if asked is None else TraceSet.concat([data, asked])
         res = fit(template, data, case.bounds, method=case.fit_method, budget=case.fit_budget,
                   n_init=case.fit_n_init, seed=1000 * seed + r, polish=True,
-                  tiebreak=tiebreak)  # fmt: skip
+                  tiebreak=tiebreak, version_space=VersionSpaceSettings(keep=members))  # fmt: skip
         held = pool.select(~known)
         out.append({
-            "strategy": strategy, "seed": seed, "round": r, "labels": int(known.sum()),
+            "strategy": strategy, "members": members, "seed": seed, "round": r,
+            "labels": len(data), "prefixes": 0 if asked is None else len(asked),
             "error": error_of(case, res.params), "fit_mcr": res.mcr,
             "held_out_mcr": float(balanced_mcr(res.formula, held)) if len(held) else None,
             "width": res.version_space["max_width"],
@@ -76,13 +83,35 @@ def run(case, pool: TraceSet, initial: np.ndarray, strategy: str, rounds: int, p
             pick = rng.choice(rest, size=min(per_round, rest.size), replace=False)
         else:
             cand = pool.select(rest).with_labels(np.full(rest.size, -1))  # labels stay hidden
+            if strategy.endswith("-prefix"):
+                cand = TraceSet.concat([cand, unsafe_prefixes(data)])
             chosen = select_queries(
-                cand, np.zeros(rest.size, bool), 0, per_round, res.space, template,
-                res.formula, seed=seed * 100 + r, criterion=strategy, scale=scale,
+                cand, np.zeros(len(cand), bool), 0, per_round, res.space, template,
+                res.formula, seed=seed * 100 + r, criterion=criterion, scale=scale,
             )  # fmt: skip
-            pick = rest[chosen["queries"]]
+            q = np.array(chosen["queries"], dtype=np.int64)
+            pick = rest[q[q < rest.size]]
+            if np.any(q >= rest.size):
+                new = cand.select(q[q >= rest.size])
+                new = new.with_labels(oracle_labels(case, new), labeler="oracle")
+                asked = new if asked is None else TraceSet.concat([asked, new])
         known[pick] = True
     return out
+
+
+def unsafe_prefixes(data: TraceSet, parts: int = 8) -> TraceSet:
+    """Unlabelled prefixes of each unsafe trace of ``data`` at 1/parts, 2/parts, ... of its
+    length: a label on one says whether the trace was already unsafe by then, which places the
+    hazard it entered along its way (asked again of an unsafe prefix, the halves narrow it)."""
+    rows, lengths = [], []
+    for i in np.flatnonzero(data.labels == UNSAFE):
+        for j in range(1, parts):
+            n = int(round(data.lengths[i] * j / parts))
+            if n >= 1:
+                rows.append(i)
+                lengths.append(n)
+    sub = data.select(np.array(rows, dtype=np.int64))
+    return TraceSet(sub.signals, sub.traces, None, np.array(lengths), sub.provenance)
 
 
 def walk_pool(case, n: int, steps: int, step_size: float, seed: int) -> tuple[TraceSet, np.ndarray]:
@@ -110,7 +139,7 @@ def main() -> None:
     ap.add_argument("--paper-dir", type=Path, default=PAPER_DIR,
                     help="folder of the paper's trace files (default ../shared/data/...)")  # fmt: skip
     ap.add_argument("--strategies", nargs="+", default=["spread", "entropy", "random"],
-                    choices=["spread", "entropy", "random"])  # fmt: skip
+                    choices=["spread", "entropy", "random", "spread-prefix", "entropy-prefix"])  # fmt: skip
     ap.add_argument("--pool", choices=["paper", "walks"], default="paper")
     ap.add_argument("--walks", type=int, default=600, help="--pool walks: pool size")
     ap.add_argument("--walk-steps", type=int, default=100)
@@ -118,6 +147,8 @@ def main() -> None:
     ap.add_argument("--radius", type=float, default=None, help="goal: the hazard radius")
     ap.add_argument("--tiebreak", default=LoopSettings.fit_tiebreak,
                     help="the fits' tie-break (default: the loop's)")  # fmt: skip
+    ap.add_argument("--members", type=int, default=LoopSettings.version_members,
+                    help="version-space members each fit keeps (default: the loop's)")  # fmt: skip
     args = ap.parse_args()
     rows = []
     for name in args.cases:
@@ -132,7 +163,7 @@ def main() -> None:
             for strategy in args.strategies:
                 rows += [{"case": name, **row} for row in run(
                     case, pool, initial, strategy, args.rounds, args.per_round, seed,
-                    args.tiebreak)]  # fmt: skip
+                    args.tiebreak, args.members)]  # fmt: skip
     print()
     print(
         "| case | strategy | labels | error mean (worst) | held-out MCR mean (worst) | width mean |"

@@ -139,6 +139,8 @@ def test_each_case_says_how_it_runs_under_each_preset(tmp_path):
     assert settings_for(get_case("goal"), "quick").fit_method == "bo_blocks"
     # 16 unknowns ask more per iteration; the paper preset keeps the loop's default
     assert settings_for(get_case("goal"), "standard").n_queries == 20
+    assert settings_for(get_case("goal"), "quick").version_members == 256
+    assert settings_for(get_case("circle"), "quick").version_members == 64
     assert settings_for(get_case("goal"), "paper").n_queries == settings_for(hc, "quick").n_queries
     assert settings_for(hc, "standard").first_steps == 200_000
     assert settings_for(hc, "paper").first_steps == hc.total_steps

@@ -77,7 +77,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    "where the version space disputes a hazard (default 0)")  # fmt: skip
     q.add_argument("--version-members", type=int, default=None,
                    help="disagreement: version-space members kept on each fit, that queries and "
-                   "steered goals are chosen by (default 64; the goal case 256)")  # fmt: skip
+                   "steered goals are chosen by (default 64)")  # fmt: skip
     q.add_argument("--stop-rule", choices=STOP_RULES, default=None,
                    help="spec (default): alpha >= delta and the version space narrower than "
                    "--stop-width, or --label-budget spent; paper: alpha >= delta")  # fmt: skip
