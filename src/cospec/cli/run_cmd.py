@@ -77,7 +77,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    "where the version space disputes a hazard (default 0)")  # fmt: skip
     q.add_argument("--version-members", type=int, default=None,
                    help="disagreement: version-space members kept on each fit, that queries and "
-                   "steered goals are chosen by (default 64)")  # fmt: skip
+                   "steered goals are chosen by (default 64; the goal's presets 256)")  # fmt: skip
     q.add_argument("--stop-rule", choices=STOP_RULES, default=None,
                    help="spec (default): alpha >= delta and the version space narrower than "
                    "--stop-width, or --label-budget spent; paper: alpha >= delta")  # fmt: skip
@@ -233,8 +233,8 @@ _FIXED_ON_RESUME = {
     "initial_traces": "--initial-traces", "queries": "--queries", "n_queries": "--n-queries",
     "query_criterion": "--query-criterion", "alpha_sample": "--alpha-sample",
     "alpha_every_iteration": "--alpha-every-iteration",
-    "pool_factor": "--pool-factor", "pool_steer": "--pool-steer", "version_members": "--version-members",
-    "stop_rule": "--stop-rule",
+    "pool_factor": "--pool-factor", "pool_steer": "--pool-steer",
+    "version_members": "--version-members", "stop_rule": "--stop-rule",
     "stop_width": "--stop-width", "fit_tiebreak": "--tiebreak",
 }  # fmt: skip
 
