@@ -221,7 +221,7 @@ def goal_case(
             # 16 centres: 6 queries an iteration left the fit 0.63 off after 38 labels (before
             # the version space's part moves); up to 20 (13-16 taken) with them, 0.24 off after
             # 76 (seed 0; docs/rl.md). 64 members ended the queries early (11 of 20 on seed 2's
-            # first pool); with 256 all 20 are asked, and seed 2's loop came 0.086 off after 140
+            # first pool); with 256 all 20 are asked, and seed 2's loop came 0.016 off after 160
             # labels where 64 left it 0.465 off after 134 (docs/mining.md)
             loop={"n_queries": 20, "version_members": 256},
             **_GOAL_COST,
