@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from cospec.envs import get_case, oracle_labels
-from cospec.loop.queries import select_queries
+from cospec.loop.queries import QUERY_CRITERIA, select_queries
 from cospec.loop.settings import LoopSettings
 from cospec.mining import VersionSpaceSettings, balanced_mcr, fit, parameter_error
 from cospec.mining.synthetic import hazard_walks
@@ -60,6 +60,7 @@ def run(case, pool: TraceSet, initial: np.ndarray, strategy: str, rounds: int, p
     scale = [b - a for a, b in (case.bounds[n] for n in template.parameters)]
     out = []
     criterion = strategy.removesuffix("-prefix")
+    prefixes = criterion != strategy
     asked = None  # prefixes asked so far ("-prefix" strategies), with their oracle labels
     for r in range(rounds + 1):
         data = pool.select(known)
@@ -83,7 +84,7 @@ def run(case, pool: TraceSet, initial: np.ndarray, strategy: str, rounds: int, p
             pick = rng.choice(rest, size=min(per_round, rest.size), replace=False)
         else:
             cand = pool.select(rest).with_labels(np.full(rest.size, -1))  # labels stay hidden
-            if strategy.endswith("-prefix"):
+            if prefixes:
                 cand = TraceSet.concat([cand, unsafe_prefixes(data)])
             chosen = select_queries(
                 cand, np.zeros(len(cand), bool), 0, per_round, res.space, template,
@@ -139,7 +140,7 @@ def main() -> None:
     ap.add_argument("--paper-dir", type=Path, default=PAPER_DIR,
                     help="folder of the paper's trace files (default ../shared/data/...)")  # fmt: skip
     ap.add_argument("--strategies", nargs="+", default=["spread", "entropy", "random"],
-                    choices=["spread", "entropy", "random", "spread-prefix", "entropy-prefix"])  # fmt: skip
+                    choices=[*QUERY_CRITERIA, "random", *(f"{c}-prefix" for c in QUERY_CRITERIA)])  # fmt: skip
     ap.add_argument("--pool", choices=["paper", "walks"], default="paper")
     ap.add_argument("--walks", type=int, default=600, help="--pool walks: pool size")
     ap.add_argument("--walk-steps", type=int, default=100)
