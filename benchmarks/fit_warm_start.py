@@ -76,7 +76,8 @@ def main(argv: list[str] | None = None) -> int:
                 case.template_formula(), data, case.bounds, method=s.fit_method,
                 budget=s.fit_budget, n_init=s.fit_n_init, seed=seed, polish=polish,
                 tiebreak=s.fit_tiebreak,
-                version_space=VersionSpaceSettings(tolerance=float(s.version_tolerance)),
+                version_space=VersionSpaceSettings(tolerance=float(s.version_tolerance),
+                                                   keep=s.version_members),
                 starts=st,
             )  # fmt: skip
             row = {"seed": seed, "start": way, "mcr": res.mcr, "error": _error(case, res.params),

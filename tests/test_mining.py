@@ -415,6 +415,42 @@ def test_the_hops_stop_after_hop_patience_hops_that_keep_nothing() -> None:
     assert n_hops[16] == 16 and 2 <= n_hops[2] < 16
 
 
+def test_rescue_rounds_polish_again_from_where_the_version_space_walked() -> None:
+    """A fit left above rate 0 after the walk polishes again from the walk's best points: from
+    a start with one hazard in an empty corner, weak polish and walk leave the rate above 0,
+    one rescue round reaches 0 near the truth; the evaluations before it are the same, and a
+    fit already at rate 0 is not touched."""
+    from cospec.mining import VersionSpaceSettings
+    from cospec.mining.polish import PolishSettings
+    from cospec.mining.synthetic import HAZARD_CENTRES, hazard_template, hazard_truth, hazard_walks
+
+    ts = hazard_walks(120, seed=5)
+    true = hazard_truth(HAZARD_CENTRES)
+    b = {p: (-2.0, 2.0) for p in true}
+    lost = {**true, "cx2": -1.9, "cy2": -1.9}  # one hazard where no walk goes
+    vs = VersionSpaceSettings(keep=16, chains=2, steps=5, rounds=1)
+    res = {}
+    for name, start in (("lost", lost), ("true", true)):
+        for rescues in (0, 2):
+            pol = PolishSettings(starts=1, steps=3, hops=1, hop_candidates=64, hop_steps=3,
+                                 rescues=rescues)  # fmt: skip
+            res[name, rescues] = fit(hazard_template(4), ts, b, method="random", budget=2,
+                                     seed=0, starts=[start], polish=pol, version_space=vs)  # fmt: skip
+    plain, rescued = res["lost", 0], res["lost", 2]
+    assert plain.mcr > 0.01 and rescued.mcr == 0.0
+    assert parameter_error("hazards", plain.params, true)["mean_group_error"] > 0.1
+    assert parameter_error("hazards", rescued.params, true)["mean_group_error"] < 0.05
+    phases = [h["phase"] for h in rescued.history]
+    assert "rescue" in phases and "rescue" not in [h["phase"] for h in plain.history]
+    n = phases.index("rescue")
+    assert [h["params"] for h in rescued.history[:n]] == [h["params"] for h in plain.history[:n]]
+    assert "rescue_s" in rescued.timing and rescued.version_space["best_rate"] == 0.0
+    at_zero, untouched = res["true", 0], res["true", 2]
+    assert at_zero.mcr == 0.0 and untouched.history == at_zero.history
+    with pytest.raises(ConfigError, match=r"polish.rescues must be a non-negative integer"):
+        PolishSettings(rescues=-1).validate()
+
+
 def test_a_warm_start_from_an_earlier_fit_keeps_what_it_found() -> None:
     """A fit to more labels that starts from the earlier fit is never worse on them than it,
     where the same small search from scratch is far off (both without polish)."""

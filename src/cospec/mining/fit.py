@@ -164,9 +164,9 @@ def fit(
         x0=_start_points(starts, names),
     )  # fmt: skip
     phase, timing = list(run.phase), dict(run.timing)
+    blocks = parameter_blocks(names, groups)
     if polish_s is not None:
         starts = distinct_best(problem, polish_s.starts)
-        blocks = parameter_blocks(names, groups)
         pol = run_polish(problem, starts, polish_s, blocks=blocks, seed=seed)
         phase += pol.phase
         timing.update(pol.timing)
@@ -176,18 +176,36 @@ def fit(
         # a template of repeated parts (hazards) also walks one part at a time: a random
         # direction in all parameters barely moves any one part, so a part that the labels
         # leave free would look pinned (docs/mining.md)
-        parts = parameter_blocks(names, groups)
-        parts = parts if any(len(b) > 1 for b in parts) else None
+        parts = blocks if any(len(b) > 1 for b in blocks) else None
         vs = sample_version_space(problem, vs_s, seed=seed, blocks=parts)
         phase += ["version-space"] * len(vs.members)
+        timing["version_space_s"] = time.perf_counter() - t0
+        # rescue: while the rate is above 0, polish again from the best points (the walk may
+        # have reached a lower rate than search and polish, and its members are among them),
+        # and walk again; stop at rate 0 or at a round that does not lower the rate
+        rescues = polish_s.rescues if polish_s is not None else 0
+        for r in range(1, rescues + 1):
+            before = float(problem.rates.min())
+            if before == 0.0:
+                break
+            t0 = time.perf_counter()
+            pol = run_polish(problem, distinct_best(problem, polish_s.starts), polish_s,
+                             blocks=blocks, seed=seed, stream=r)  # fmt: skip
+            phase += ["rescue" + ph[len("polish") :] for ph in pol.phase]
+            improved = float(problem.rates.min()) < before
+            if improved:
+                vs = sample_version_space(problem, vs_s, seed=seed + r, blocks=parts)
+                phase += ["version-space"] * len(vs.members)
+            timing["rescue_s"] = timing.get("rescue_s", 0.0) + time.perf_counter() - t0
+            if not improved:
+                break
         if tiebreak == "centre":
             centre = np.array([vs.centre[n] for n in names])
             problem.evaluate(centre[None])
             phase.append("version-space-centre")
             problem.centre = centre
         space = vs.to_dict()
-        timing["version_space_s"] = time.perf_counter() - t0
-    i = problem.best()  # over search, polish and the version space's members
+    i = problem.best()  # over search, polish, rescues and the version space's members
     X, y = problem.X, problem.rates
     margin, slack = problem.margins, problem.slacks
     if len(phase) != len(y):

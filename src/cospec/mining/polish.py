@@ -48,6 +48,10 @@ class PolishSettings:
     hop_patience: int = 16
     hop_steps: int = 60  # gradient steps after a hop
     hop_t_start: float = 0.1  # first temperature after a hop (times the median |robustness|)
+    # when the version space walks to a lower rate than search and polish found, but not to 0,
+    # polish again from its members, up to this many rounds while each lowers the rate: the
+    # goal's fit 7 (seed 0) was left at rate 0.011 and 2.26 m off without (docs/mining.md)
+    rescues: int = 2
 
     def validate(self) -> None:
         from cospec.errors import ConfigError
@@ -56,8 +60,10 @@ class PolishSettings:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ConfigError(f"polish.{name} must be a positive integer, got {v!r}")
-        if not isinstance(self.hops, int) or self.hops < 0:
-            raise ConfigError(f"polish.hops must be a non-negative integer, got {self.hops!r}")
+        for name in ("hops", "rescues"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 0:
+                raise ConfigError(f"polish.{name} must be a non-negative integer, got {v!r}")
         for name in ("lr", "lr_end", "t_start", "t_end", "fd_step", "hop_t_start"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"polish.{name} must be positive, got {getattr(self, name)!r}")
@@ -150,19 +156,21 @@ def run_polish(
     settings: PolishSettings | None = None,
     blocks: list[list[int]] | None = None,
     seed: int = 0,
+    stream: int = 0,
 ) -> SearchRun:
     """Polish from each row of ``starts`` (original units), then hop; log the best iterates.
 
     Hops: each moves one block of parameters (one hazard's centre, say) of the incumbent to
     the best of ``hop_candidates`` random places per block (by exact rate), polishes from
     there, and keeps the result if it beats the incumbent. They stop once the rate is 0, or
-    after ``hop_patience`` hops in a row that kept nothing.
+    after ``hop_patience`` hops in a row that kept nothing. ``stream`` > 0 draws the hops from
+    another random stream of the same seed (the fit's rescue rounds).
     """
     s = settings or PolishSettings()
     s.validate()
     t0 = time.perf_counter()
     lo, span, k = problem.lo, problem.hi - problem.lo, problem.k
-    rng = np.random.default_rng([seed, 777])
+    rng = np.random.default_rng([seed, 777, stream] if stream else [seed, 777])
     phase: list[str] = []
     inc_u, inc_key = None, (np.inf, -np.inf)
 
