@@ -37,11 +37,11 @@ from pathlib import Path
 import numpy as np
 
 from cospec.envs import get_case, oracle_labels
-from cospec.loop.queries import QUERY_CRITERIA, select_queries
+from cospec.loop.queries import QUERY_CRITERIA, select_queries, unsafe_prefixes
 from cospec.loop.settings import LoopSettings
 from cospec.mining import VersionSpaceSettings, balanced_mcr, fit, parameter_error
 from cospec.mining.synthetic import hazard_walks
-from cospec.traces import UNSAFE, TraceSet, load_paper_traces
+from cospec.traces import TraceSet, load_paper_traces
 
 PAPER_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "paper_initial_traces"
 
@@ -98,21 +98,6 @@ def run(case, pool: TraceSet, initial: np.ndarray, strategy: str, rounds: int, p
                 asked = new if asked is None else TraceSet.concat([asked, new])
         known[pick] = True
     return out
-
-
-def unsafe_prefixes(data: TraceSet, parts: int = 8) -> TraceSet:
-    """Unlabelled prefixes of each unsafe trace of ``data`` at 1/parts, 2/parts, ... of its
-    length: a label on one says whether the trace was already unsafe by then, which places the
-    hazard it entered along its way (asked again of an unsafe prefix, the halves narrow it)."""
-    rows, lengths = [], []
-    for i in np.flatnonzero(data.labels == UNSAFE):
-        for j in range(1, parts):
-            n = int(round(data.lengths[i] * j / parts))
-            if n >= 1:
-                rows.append(i)
-                lengths.append(n)
-    sub = data.select(np.array(rows, dtype=np.int64))
-    return TraceSet(sub.signals, sub.traces, None, np.array(lengths), sub.provenance)
 
 
 def walk_pool(case, n: int, steps: int, step_size: float, seed: int) -> tuple[TraceSet, np.ndarray]:

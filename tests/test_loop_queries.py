@@ -209,3 +209,43 @@ def test_query_settings_errors_name_the_field():
     assert LoopSettings.from_dict({"case": "goal"}).query_criterion == "entropy"
     with pytest.raises(ConfigError, match="query_criterion must be one of spread, entropy"):
         LoopSettings(**base, query_criterion="variance")
+
+
+def test_prefixes_of_unsafe_traces_are_asked_where_the_pool_teaches_nothing(tmp_path):
+    """``query_prefixes``: the pool's rollouts (all slow) are safe under every member, so none
+    is asked; prefixes of the unsafe trace (its speed peaks at 5 at the end) split the members
+    and are asked, labelled by the oracle, and join the labels with their own length."""
+    from cospec.loop.algorithm import Run
+    from cospec.loop.queries import unsafe_prefixes
+    from cospec.mining import fit
+
+    t = np.linspace(0.0, 1.0, 41)
+    ramp = np.stack([np.cumsum(5 * t), 5 * t], -1)  # reaches v_x 5 at its last step
+    slow = np.stack([np.cumsum(np.full(41, 1.0)), np.full(41, 1.0)], -1)
+    data = TraceSet(("x", "v_x"), np.stack([slow, slow * 2, ramp]), labels=np.array([1, 1, 0]))
+    pre = unsafe_prefixes(data, 4)
+    assert pre.lengths.tolist() == [10, 20, 31] and (pre.labels == -1).all()
+    assert [p["prefix_steps"] for p in pre.provenance] == [10, 20, 31]
+    assert np.all(pre.traces[0, 10:] == pre.traces[0, 9])  # held past its end, as padding is
+    bounds = {"u_max": (0.5, 6.0)}
+    res = fit(CHEETAH, data, bounds, budget=12, n_init=6, seed=0)
+    assert res.mcr == 0.0 and res.space.width["u_max"] > 2.0  # members from 2 up to 5
+    pool = TraceSet(("x", "v_x"), np.stack([slow * 0.5] * 6),
+                    provenance=[{"action_noise": 0.0}] * 3 + [{"action_noise": 0.3}] * 3)  # fmt: skip
+    s = LoopSettings(case="halfcheetah_velocity", query_prefixes=4, n_queries=3, alpha_sample=1,
+                     rollouts=3)  # fmt: skip
+    r = Run(s, tmp_path / "run", progress=False, log=lambda m: None)
+    r.rd.iteration(1).mkdir(parents=True)
+    chosen = r.choose(1, pool, res, data)
+    assert chosen["queries"] == [] and chosen["prefix_queries"] >= 1
+    assert chosen["prefix_candidates"] == 3
+    labelled = r.label(1, pool, chosen)
+    prefixes = [p for p in labelled.provenance if p["query"] == "prefix"]
+    assert len(prefixes) == chosen["prefix_queries"] == len(labelled) - len(chosen["alpha"])
+    truth = stl.parse("G(not(v_x > 3.2096))", signals=["x", "v_x"])
+    asked = labelled.select(np.array([p["query"] == "prefix" for p in labelled.provenance]))
+    assert np.array_equal(asked.labels == 1, stl.satisfied(truth, asked.traces, asked.lengths))
+    assert set(asked.lengths.tolist()) <= {10, 20, 31}
+    assert r.choose(1, pool, res, data) == chosen  # cached: a resumed run asks the same
+    with pytest.raises(ConfigError, match="query_prefixes must be 0"):
+        LoopSettings(case="halfcheetah_velocity", query_prefixes=1)

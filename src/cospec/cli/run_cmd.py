@@ -65,6 +65,9 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     q.add_argument("--query-criterion", choices=QUERY_CRITERIA, default=None,
                    help="disagreement: spread (default) asks what leaves the version space's "
                    "parameters least spread; entropy what splits its members most evenly")  # fmt: skip
+    q.add_argument("--query-prefixes", type=int, default=None, metavar="N",
+                   help="disagreement: also ask about prefixes of the unsafe traces labelled so "
+                   "far, at 1/N .. (N-1)/N of their length (default 0: off)")  # fmt: skip
     q.add_argument("--alpha-sample", type=int, default=None,
                    help="disagreement: random policy rollouts labelled for alpha (default 10)")  # fmt: skip
     q.add_argument("--alpha-every-iteration", action="store_true", default=None,
@@ -234,7 +237,8 @@ _FIXED_ON_RESUME = {
     "query_criterion": "--query-criterion", "alpha_sample": "--alpha-sample",
     "alpha_every_iteration": "--alpha-every-iteration",
     "pool_factor": "--pool-factor", "pool_steer": "--pool-steer",
-    "version_members": "--version-members", "stop_rule": "--stop-rule",
+    "version_members": "--version-members", "query_prefixes": "--query-prefixes",
+    "stop_rule": "--stop-rule",
     "stop_width": "--stop-width", "fit_tiebreak": "--tiebreak",
 }  # fmt: skip
 
@@ -263,6 +267,7 @@ def query_overrides(args: argparse.Namespace) -> dict:
         "pool_factor": args.pool_factor,
         "pool_steer": args.pool_steer,
         "version_members": args.version_members,
+        "query_prefixes": args.query_prefixes,
         "stop_rule": args.stop_rule,
         "stop_width": args.stop_width,
         "label_budget": args.label_budget,

@@ -22,6 +22,7 @@ from cospec.loop.queries import (
     pool_plan,
     select_queries,
     steer_targets,
+    unsafe_prefixes,
 )
 from cospec.loop.rundir import RunDir, read_json, write_json
 from cospec.loop.settings import LoopSettings
@@ -313,13 +314,18 @@ class Run:
             return None
         return [hi - lo for lo, hi in (fit.bounds[n] for n in fit.space.names)]
 
-    def choose(self, k: int, pool: TraceSet, fit, labels_so_far: int) -> dict[str, Any]:
-        """Which pool rollouts are labelled in iteration ``k`` (``queries.json``, cached)."""
+    def choose(self, k: int, pool: TraceSet, fit, dataset: TraceSet) -> dict[str, Any]:
+        """Which pool rollouts are labelled in iteration ``k`` (``queries.json``, cached).
 
+        With ``query_prefixes`` the candidates also hold the prefixes of the unsafe traces of
+        ``dataset`` (the labels so far); the chosen ones are written to ``prefixes.npz`` (before
+        ``queries.json``, so a resumed run finds them) and counted in ``prefix_queries``.
+        """
         path = self.rd.iteration(k) / "queries.json"
         if path.exists():
             return read_json(path)
         s = self.settings
+        labels_so_far = dataset.n_labelled
         if s.queries == "all":
             chosen = {"alpha": list(range(len(pool))), "queries": [], "pool_size": len(pool)}
         else:
@@ -329,11 +335,24 @@ class Run:
             width = fit.version_space["max_width"] if fit.version_space else float("inf")
             if s.stop_rule == "spec" and width <= s.stop_width:
                 n_q = 0  # the labels already pin the parameters down: only alpha is left
+            prefixes = None
+            cand, own = pool, own_mask(pool)
+            if s.query_prefixes:
+                prefixes = unsafe_prefixes(dataset.labelled, s.query_prefixes)
+                cand = TraceSet.concat([pool, prefixes])
+                own = np.concatenate([own, np.zeros(len(prefixes), dtype=bool)])
             chosen = select_queries(
-                pool, own_mask(pool), max(n_alpha, 1), n_q, fit.space, self.template, fit.formula,
+                cand, own, max(n_alpha, 1), n_q, fit.space, self.template, fit.formula,
                 seed=s.seed * FIT_SEED + k, alpha_only_without_queries=not s.alpha_always,
                 criterion=s.query_criterion, scale=self.parameter_ranges(fit),
             )  # fmt: skip
+            if prefixes is not None:
+                q = np.array(chosen["queries"], dtype=np.int64)
+                asked = q[q >= len(pool)] - len(pool)
+                prefixes.select(asked).save(self.rd.iteration(k) / "prefixes.npz")
+                chosen["queries"] = [int(i) for i in q[q < len(pool)]]
+                chosen["prefix_queries"] = int(asked.size)
+                chosen["prefix_candidates"] = len(prefixes)
         write_json(path, chosen)
         return chosen
 
@@ -351,6 +370,14 @@ class Run:
             asked = rollouts.select(np.array(idx, dtype=np.int64))
             asked.provenance = [{**p, "query": w} for p, w in zip(asked.provenance, why)]
             self._copy_animations(k, idx)
+            if chosen.get("prefix_queries"):  # no animation: the page draws the trace
+                pre = TraceSet.load(self.rd.iteration(k) / "prefixes.npz")
+                pre.provenance = [
+                    {**p, "query": "prefix", "prefix_of_iteration": p.get("iteration"),
+                     "iteration": k}
+                    for p in pre.provenance
+                ]  # fmt: skip
+                asked = TraceSet.concat([asked, pre])
         else:
             asked = TraceSet(
                 rollouts.signals, rollouts.traces, rollouts.labels, rollouts.lengths,
@@ -487,7 +514,7 @@ class Run:
                 self.rd.iteration(k - 1) / "agent.pt" if warm else None,
             )
             pool, info = self.rollouts(k, agent, formula, fit)
-            chosen = self.choose(k, pool, fit, dataset.n_labelled)
+            chosen = self.choose(k, pool, fit, dataset)
             labelled = self.label(k, pool, chosen)
             dataset = dataset.append(labelled)
             sample = labelled.select(
@@ -503,7 +530,8 @@ class Run:
                 "alpha": None if alpha is None else float(alpha),
                 "n_safe": int(sample.n_safe),
                 "n_rollouts": len(sample),
-                "n_queries": len(chosen.get("queries", [])),
+                "n_queries": len(chosen.get("queries", [])) + chosen.get("prefix_queries", 0),
+                "n_prefix_queries": chosen.get("prefix_queries", 0),
                 "pool_size": len(pool),
                 "pool_disagreeing": chosen.get("pool_disagreeing"),
                 "labels_this_iteration": len(labelled),

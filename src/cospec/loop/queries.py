@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from cospec.traces import TraceSet
+from cospec.traces import UNSAFE, TraceSet
 
 __all__ = [
     "QUERY_RULES",
@@ -55,6 +55,7 @@ __all__ = [
     "pool_plan",
     "select_queries",
     "steer_targets",
+    "unsafe_prefixes",
     "partition_entropy",
     "spread_removed",
 ]
@@ -154,6 +155,26 @@ def steer_targets(
         if all(np.hypot(pts[j, 0] - c["x"], pts[j, 1] - c["y"]) >= spacing for c in chosen):
             chosen.append({"x": float(pts[j, 0]), "y": float(pts[j, 1]), "score": float(score[j])})
     return chosen
+
+
+def unsafe_prefixes(data: TraceSet, parts: int = 8) -> TraceSet:
+    """Unlabelled prefixes of each unsafe trace of ``data`` at 1/parts, 2/parts, ... of its
+    length: a label on one says whether the trace was already unsafe by then, which places the
+    hazard it entered along its way (asked again of an unsafe prefix, the halves narrow it).
+    Provenance: the trace's own, with ``prefix_steps`` (the prefix's length)."""
+    rows, lengths = [], []
+    for i in np.flatnonzero(data.labels == UNSAFE):
+        for j in range(1, parts):
+            n = int(round(data.lengths[i] * j / parts))
+            if n >= 1:
+                rows.append(i)
+                lengths.append(n)
+    sub = data.select(np.array(rows, dtype=np.int64))
+    traces = sub.traces.copy()
+    for r, n in enumerate(lengths):  # past its end a prefix holds its last value, as padding does
+        traces[r, n:] = traces[r, n - 1]
+    prov = [{**p, "prefix_steps": int(n)} for p, n in zip(sub.provenance, lengths)]
+    return TraceSet(sub.signals, traces, None, np.array(lengths, dtype=np.int64), prov)
 
 
 def partition_entropy(pred: np.ndarray) -> float:

@@ -59,6 +59,9 @@ class LoopSettings:
     # spread (what leaves the least spread of the version space's parameters, in the bounds'
     # units) | entropy (what splits its members into the most equally likely parts);
     # benchmarks/query_selection.py, docs/mining.md
+    query_prefixes: int = 0  # disagreement: 0 off; n >= 2: the candidates also hold prefixes
+    # of every unsafe trace labelled so far, at 1/n .. (n-1)/n of its length: a label on one
+    # says whether the trace was already unsafe by then (loop.queries.unsafe_prefixes)
     alpha_sample: int = 10  # disagreement: random policy rollouts labelled to estimate alpha
     # (at most ``rollouts``, the policy's own rollouts it is drawn from)
     alpha_every_iteration: bool = False  # disagreement: label the alpha sample in every
@@ -104,6 +107,9 @@ class LoopSettings:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ConfigError(f"{name} must be a non-negative integer, got {value!r}")
+        qp = self.query_prefixes
+        if isinstance(qp, bool) or not isinstance(qp, int) or qp < 0 or qp == 1:
+            raise ConfigError(f"query_prefixes must be 0 (off) or an integer >= 2, got {qp!r}")
         if not isinstance(self.later_steps, int) or self.later_steps < 0:
             raise ConfigError(
                 f"later_steps must be a non-negative integer, got {self.later_steps!r}"
