@@ -349,7 +349,8 @@ class Run:
             if prefixes is not None:
                 q = np.array(chosen["queries"], dtype=np.int64)
                 asked = q[q >= len(pool)] - len(pool)
-                prefixes.select(asked).save(self.rd.iteration(k) / "prefixes.npz")
+                if asked.size:
+                    prefixes.select(asked).save(self.rd.iteration(k) / "prefixes.npz")
                 chosen["queries"] = [int(i) for i in q[q < len(pool)]]
                 chosen["prefix_queries"] = int(asked.size)
                 chosen["prefix_candidates"] = len(prefixes)

@@ -48,9 +48,10 @@ class PolishSettings:
     hop_patience: int = 16
     hop_steps: int = 60  # gradient steps after a hop
     hop_t_start: float = 0.1  # first temperature after a hop (times the median |robustness|)
-    # when the version space walks to a lower rate than search and polish found, but not to 0,
-    # polish again from its members, up to this many rounds while each lowers the rate: the
-    # goal's fit 7 (seed 0) was left at rate 0.011 and 2.26 m off without (docs/mining.md)
+    # while the rate is above 0 after the version space's walk (which may have gone lower than
+    # search and polish), polish again from the best points, up to this many rounds, each only
+    # while the last one lowered the rate: the goal's fit 7 (seed 0) was left at rate 0.011
+    # and 2.26 m off without one (docs/mining.md)
     rescues: int = 2
 
     def validate(self) -> None:
