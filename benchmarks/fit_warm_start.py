@@ -26,15 +26,12 @@ from cospec.fileio import write_json
 from cospec.loop.algorithm import FIT_SEED, Run
 from cospec.loop.rundir import RunDir, read_json
 from cospec.loop.settings import LoopSettings
-from cospec.mining import FitResult, PolishSettings, VersionSpaceSettings, fit, parameter_error
+from cospec.mining import FitResult, PolishSettings, VersionSpaceSettings, fit, headline_error
 from cospec.traces import TraceSet
 
 
 def _error(case, params) -> float | None:
-    if not case.has_truth:
-        return None
-    err = parameter_error(case.name if case.name == "goal" else None, params, case.true_params)
-    return float(err.get("mean_group_error", err["max_abs"]))
+    return headline_error(case.name, params, case.true_params) if case.has_truth else None
 
 
 def main(argv: list[str] | None = None) -> int:

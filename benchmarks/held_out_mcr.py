@@ -29,7 +29,7 @@ from cospec.envs import get_case, oracle_labels
 from cospec.fileio import write_json
 from cospec.loop.rundir import RunDir, read_json
 from cospec.loop.settings import LoopSettings
-from cospec.mining import FitResult, balanced_mcr, parameter_error
+from cospec.mining import FitResult, balanced_mcr, headline_error
 from cospec.traces import TraceSet, load_paper_traces
 
 PAPER_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "paper_initial_traces"
@@ -42,10 +42,6 @@ def _latest_fit(rd: RunDir, k: int | None) -> tuple[int, FitResult]:
     if not fits:
         raise SystemExit(f"{rd.root} has no fit{'' if k is None else f' for iteration {k}'}")
     return int(fits[-1].parent.name.split("_")[1]), FitResult.load(fits[-1])
-
-
-def _pools(rd: RunDir) -> list[TraceSet]:
-    return [TraceSet.load(p) for p in sorted(rd.root.glob("iter_*/rollouts.npz"))]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,17 +63,20 @@ def main(argv: list[str] | None = None) -> int:
 
     paper_file = PAPER_DIR / f"{case.name}.npz"
     paper = labelled(load_paper_traces(paper_file)) if paper_file.exists() else None
-    pools = [_pools(rd) for rd in rds]
-    groups = case.name if case.name == "goal" else None
+    pools = []  # each run's pool rollouts of every iteration, labelled once
+    for rd in rds:
+        files = sorted(rd.root.glob("iter_*/rollouts.npz"))
+        pools.append(
+            labelled(TraceSet.concat([TraceSet.load(f) for f in files])) if files else None
+        )
     rows = []
     for i, rd in enumerate(rds):
         k, result = _latest_fit(rd, args.iteration)
-        others = [t for j, p in enumerate(pools) if j != i for t in p]
-        sets = {"paper": paper, "others": labelled(TraceSet.concat(others)) if others else None}
-        err = parameter_error(groups, result.params, case.true_params)
+        others = [p for j, p in enumerate(pools) if j != i and p is not None]
+        sets = {"paper": paper, "others": TraceSet.concat(others) if others else None}
         row = {"run": str(rd.root), "iteration": k, "labels": result.n_safe + result.n_unsafe,
                "fit_mcr": result.mcr,
-               "error": float(err.get("mean_group_error", err["max_abs"]))}  # fmt: skip
+               "error": headline_error(case.name, result.params, case.true_params)}  # fmt: skip
         learned = result.formula
         for name, ts in sets.items():
             if ts is None or len(ts) == 0:

@@ -25,7 +25,7 @@ import numpy as np
 
 from cospec.envs import get_case, oracle_labels
 from cospec.fileio import write_json
-from cospec.mining import fit, parameter_error
+from cospec.mining import fit, headline_error
 from cospec.mining.objective import mcr_from_robustness, robustness_matrix
 from cospec.traces import TraceSet, load_paper_traces
 
@@ -43,13 +43,6 @@ PAPER_LEARNED = {
 }  # fmt: skip
 RULES = ("centre", "margin", "tight", "none")
 TARGET = {"circle": 0.05, "halfcheetah_velocity": 0.05, "goal": 0.1}
-
-
-def error_of(case_name: str, learned: dict, true: dict) -> float:
-    """The headline error: max abs error (circle, cheetah), mean matched centre error (goal)."""
-    if case_name == "goal":
-        return parameter_error("goal", learned, true)["mean_group_error"]
-    return parameter_error(None, learned, true)["max_abs"]
 
 
 def mcr_of(formula, ts: TraceSet, params: dict) -> float:
@@ -89,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n== {name}: {len(ts)} traces ({ts.n_safe} safe, {ts.n_unsafe} unsafe), "
               f"template params {len(formula.parameters)}, budget {case.fit_budget} "
               f"({case.fit_n_init} initial)", flush=True)  # fmt: skip
-        paper_err = error_of(name, PAPER_LEARNED[name], true)
+        paper_err = headline_error(name, PAPER_LEARNED[name], true)
         print(f"   paper's learned values: error {paper_err:.4f}, "
               f"MCR on all {mcr_of(formula, ts, PAPER_LEARNED[name]):.4f}")  # fmt: skip
         methods = [("bo", case.fit_budget, case.fit_n_init)]
@@ -104,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
                     res = fit(formula, fit_set, case.bounds, method=method, budget=budget,
                               n_init=n_init, seed=seed, tiebreak="centre")  # fmt: skip
                     for rule, params in ((r, res.choice(r)) for r in RULES):
-                        err = error_of(name, params, true)
+                        err = headline_error(name, params, true)
                         row = {
                             "case": name, "split": split_name, "method": method, "seed": seed,
                             "tiebreak": rule, "n_fit": len(fit_set), "n_safe_fit": fit_set.n_safe,
@@ -123,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
                               f"[{shown}{more}] {res.wall_time_s:5.1f} s", flush=True)  # fmt: skip
     print("\n== summary: mean error over seeds on ALL traces (target) vs the paper's values")
     for name in args.cases:
-        paper_err = error_of(name, PAPER_LEARNED[name], dict(get_case(name).true_params))
+        paper_err = headline_error(name, PAPER_LEARNED[name], dict(get_case(name).true_params))
         for method in sorted({r["method"] for r in rows if r["case"] == name}):
             for rule in RULES:
                 sel = [r for r in rows if (r["case"], r["split"], r["method"], r["tiebreak"])

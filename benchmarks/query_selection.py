@@ -16,7 +16,7 @@ tie-break) before each round:
   labels (it labels whatever the policy produced);
 - ``spread-prefix`` (and ``entropy-prefix``): the criterion's picks from the pool and from
   prefixes of the unsafe traces labelled so far (``unsafe_prefixes``), each prefix labelled by
-  the truth and fitted as a trace of its own: an experiment, not yet a loop option.
+  the truth and fitted as a trace of its own (the loop's ``query_prefixes``).
 
 After each round the script prints labels used, the parameter error of the fit (max absolute
 error; mean matched centre error for goal), its balanced MCR on the pool traces never
@@ -37,19 +37,13 @@ from pathlib import Path
 import numpy as np
 
 from cospec.envs import get_case, oracle_labels
-from cospec.loop.queries import QUERY_CRITERIA, select_queries, unsafe_prefixes
+from cospec.loop.queries import QUERY_CRITERIA, select_queries, split_queries, unsafe_prefixes
 from cospec.loop.settings import LoopSettings
-from cospec.mining import VersionSpaceSettings, balanced_mcr, fit, parameter_error
+from cospec.mining import VersionSpaceSettings, balanced_mcr, fit, headline_error
 from cospec.mining.synthetic import hazard_walks
 from cospec.traces import TraceSet, load_paper_traces
 
 PAPER_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "paper_initial_traces"
-
-
-def error_of(case, params: dict) -> float:
-    if case.name == "goal":
-        return parameter_error("goal", params, case.true_params)["mean_group_error"]
-    return parameter_error(None, params, case.true_params)["max_abs"]
 
 
 def run(case, pool: TraceSet, initial: np.ndarray, strategy: str, rounds: int, per_round: int,
@@ -72,7 +66,8 @@ def run(case, pool: TraceSet, initial: np.ndarray, strategy: str, rounds: int, p
         out.append({
             "strategy": strategy, "members": members, "seed": seed, "round": r,
             "labels": len(data), "prefixes": 0 if asked is None else len(asked),
-            "error": error_of(case, res.params), "fit_mcr": res.mcr,
+            "error": headline_error(case.name, res.params, case.true_params),
+            "fit_mcr": res.mcr,
             "held_out_mcr": float(balanced_mcr(res.formula, held)) if len(held) else None,
             "width": res.version_space["max_width"],
         })  # fmt: skip
@@ -85,15 +80,16 @@ def run(case, pool: TraceSet, initial: np.ndarray, strategy: str, rounds: int, p
         else:
             cand = pool.select(rest).with_labels(np.full(rest.size, -1))  # labels stay hidden
             if prefixes:
-                cand = TraceSet.concat([cand, unsafe_prefixes(data)])
+                extra = unsafe_prefixes(data)
+                cand = TraceSet.concat([cand, extra])
             chosen = select_queries(
                 cand, np.zeros(len(cand), bool), 0, per_round, res.space, template,
                 res.formula, seed=seed * 100 + r, criterion=criterion, scale=scale,
             )  # fmt: skip
-            q = np.array(chosen["queries"], dtype=np.int64)
-            pick = rest[q[q < rest.size]]
-            if np.any(q >= rest.size):
-                new = cand.select(q[q >= rest.size])
+            from_pool, from_prefixes = split_queries(chosen["queries"], rest.size)
+            pick = rest[from_pool]
+            if from_prefixes.size:
+                new = extra.select(from_prefixes)
                 new = new.with_labels(oracle_labels(case, new), labeler="oracle")
                 asked = new if asked is None else TraceSet.concat([asked, new])
         known[pick] = True

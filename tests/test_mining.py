@@ -274,6 +274,11 @@ def test_parameter_error_matches_hazards_optimally() -> None:
     assert explicit["mean_group_error"] == pytest.approx(0.1)
     plain = parameter_error(None, learned, true)
     assert plain["max_abs"] == pytest.approx(2.0)
+    # the benchmarks' one figure: matched centres for a hazard template, else the largest error
+    from cospec.mining import headline_error
+
+    assert headline_error("goal", learned, true) == pytest.approx(0.1)
+    assert headline_error("circle", learned, true) == pytest.approx(2.0)
 
 
 def test_parameter_error_plain_and_errors() -> None:

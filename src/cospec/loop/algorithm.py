@@ -21,6 +21,7 @@ from cospec.loop.queries import (
     own_mask,
     pool_plan,
     select_queries,
+    split_queries,
     steer_targets,
     unsafe_prefixes,
 )
@@ -347,11 +348,10 @@ class Run:
                 criterion=s.query_criterion, scale=self.parameter_ranges(fit),
             )  # fmt: skip
             if prefixes is not None:
-                q = np.array(chosen["queries"], dtype=np.int64)
-                asked = q[q >= len(pool)] - len(pool)
+                from_pool, asked = split_queries(chosen["queries"], len(pool))
                 if asked.size:
                     prefixes.select(asked).save(self.rd.iteration(k) / "prefixes.npz")
-                chosen["queries"] = [int(i) for i in q[q < len(pool)]]
+                chosen["queries"] = [int(i) for i in from_pool]
                 chosen["prefix_queries"] = int(asked.size)
                 chosen["prefix_candidates"] = len(prefixes)
         write_json(path, chosen)

@@ -56,6 +56,7 @@ __all__ = [
     "select_queries",
     "steer_targets",
     "unsafe_prefixes",
+    "split_queries",
     "partition_entropy",
     "spread_removed",
 ]
@@ -175,6 +176,13 @@ def unsafe_prefixes(data: TraceSet, parts: int = 8) -> TraceSet:
         traces[r, n:] = traces[r, n - 1]
     prov = [{**p, "prefix_steps": int(n)} for p, n in zip(sub.provenance, lengths)]
     return TraceSet(sub.signals, traces, None, np.array(lengths, dtype=np.int64), prov)
+
+
+def split_queries(queries: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Chosen candidate indices split at ``n``: those below it (the pool's) and those past it,
+    counted from ``n`` (the prefixes appended after the pool)."""
+    q = np.asarray(queries, dtype=np.int64)
+    return q[q < n], q[q >= n] - n
 
 
 def partition_entropy(pred: np.ndarray) -> float:

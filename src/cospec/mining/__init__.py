@@ -5,7 +5,7 @@ Bayesian-optimisation fit runs.
 """
 
 from cospec.mining.fit import fit
-from cospec.mining.metrics import parameter_error
+from cospec.mining.metrics import headline_error, parameter_error
 from cospec.mining.objective import balanced_mcr
 from cospec.mining.polish import PolishSettings
 from cospec.mining.result import FitResult
@@ -15,6 +15,7 @@ __all__ = [
     "balanced_mcr",
     "fit",
     "FitResult",
+    "headline_error",
     "parameter_error",
     "PolishSettings",
     "VersionSpace",

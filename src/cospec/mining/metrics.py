@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["parameter_error", "groups_by_index", "HAZARD_KINDS"]
+__all__ = ["parameter_error", "headline_error", "groups_by_index", "HAZARD_KINDS"]
 
 # Names accepted for "match the numbered groups of this template" (the goal case).
 HAZARD_KINDS = ("hazards", "goal")
@@ -94,6 +94,15 @@ def parameter_error(
     out["mean_group_error"] = float(np.mean(g_err))
     out["max_group_error"] = float(np.max(g_err))
     return out
+
+
+def headline_error(
+    kind: str | None, learned: Mapping[str, float], true: Mapping[str, float]
+) -> float:
+    """The one figure the benchmarks and docs quote: the mean matched centre error for a hazard
+    template (``kind`` "goal" / "hazards"), else the largest absolute parameter error."""
+    err = parameter_error(kind if kind in HAZARD_KINDS else None, learned, true)
+    return float(err["mean_group_error"] if "mean_group_error" in err else err["max_abs"])
 
 
 def _summary(per: dict[str, float]) -> dict[str, Any]:
