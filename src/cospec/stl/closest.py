@@ -9,9 +9,10 @@ trace and serve all points, which is what makes a batch of parameter vectors che
 ``union=True`` the points of one vector (the hazards of a template) are searched together for
 the one closest to the trace, so a hazard far from the trace costs a few box tests.
 
-The kernel squares by multiplication; the definition (``semantics``) computes ``np.power``,
-which may differ in the last bit. So the kernel only picks steps: it also reports whether any
-other step came within ``tolerance`` of the best (relative, a few ulps), and the caller
+The kernel squares by multiplication, and so does the definition (``semantics``) for an
+exponent of 2 (other exponents go through ``np.power``); the sums may still differ in the last
+bit where the two add in another order. So the kernel only picks steps: it also reports
+whether any other step came within ``tolerance`` of the best (relative, a few ulps), and the caller
 evaluates the original expression at the step picked, or at every step where it was that close.
 The search keeps every step within that tolerance in view, so a step the definition ranks first
 is never skipped. No approximation reaches the result.

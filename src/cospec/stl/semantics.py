@@ -96,6 +96,10 @@ def _func(e, ctx):
 
 @eval_expr.register(ast.Pow)
 def _pow(e, ctx):
+    # squares (every distance template) by multiplication: np.power with a float exponent
+    # takes 40-70 times as long, and its result is within an ulp of the square
+    if e.exponent == ast.Num(2.0):
+        return np.square(eval_expr(e.base, ctx))
     return np.power(eval_expr(e.base, ctx), eval_expr(e.exponent, ctx))
 
 
