@@ -68,6 +68,7 @@ def test_stl_eval_on_the_paper_traces(capsys):
         (["run", "circle", "--label-budget", "0"], "label_budget must be a positive integer"),
         (["run", "circle", "--version-members", "0"], "version_members must be a positive integer"),
         (["run", "circle", "--query-prefixes", "1"], "query_prefixes must be 0 (off) or an integer"),
+        (["run", "circle", "--rollout-workers", "0"], "--rollout-workers must be a positive integer"),
     ],
 )  # fmt: skip
 def test_bad_input_gets_one_clear_line(tmp_path, capsys, argv, message):

@@ -438,3 +438,29 @@ def test_baselines_side_by_side_in_ray_train_the_agents_one_after_the_other_woul
                     assert torch.equal(t, two.state_dict()["nets"][name][k]), (
                         f"{way} {kind} {name}.{k}"
                     )
+
+
+def test_rollout_workers_give_the_rollouts_and_summary_of_one_process(tmp_path):
+    """The same one-iteration run with its rollouts (pool and final) spread over two Ray
+    workers: the same traces in every rollout file and the same summary figures; the Ray it
+    started is shut down at the end."""
+    import ray
+
+    settings = dict(max_iterations=1, baselines=False, queries="disagreement", pool_factor=2,
+                    first_steps=600)  # fmt: skip
+    out = {}
+    for workers in (1, 2):
+        out[workers] = tmp_path / f"w{workers}"
+        run(tiny_settings(**settings), out[workers], progress=False, log=lambda m: None,
+            rollout_workers=workers)  # fmt: skip
+    assert not ray.is_initialized()
+    for name, n in (("iter_001/rollouts.npz", 6), ("final/ours.npz", 2)):
+        one, two = (TraceSet.load(out[w] / name) for w in (1, 2))
+        assert len(one) == n  # the pool: the policy's own 3 and 3 noisy ones
+        np.testing.assert_array_equal(two.traces, one.traces)
+        assert two.provenance == one.provenance
+    s1, s2 = (json.loads((out[w] / "summary.json").read_text()) for w in (1, 2))
+    for key in ("methods", "labels_used", "learned_params", "alpha_per_iteration"):
+        assert s2[key] == s1[key], key
+    with pytest.raises(ConfigError, match="rollout_workers must be a positive integer"):
+        run(tiny_settings(), tmp_path / "bad", rollout_workers=0)

@@ -477,7 +477,9 @@ def test_a_rescue_round_that_does_not_lower_the_rate_is_retried_with_more_hop_pl
                          starts=[lost], polish=pol, version_space=vs)  # fmt: skip
     plain, wide = res[1], res[64]
     assert plain.mcr > 0.01 and wide.mcr == 0.0
-    err = {w: parameter_error("hazards", r.params, true)["mean_group_error"] for w, r in res.items()}
+    err = {
+        w: parameter_error("hazards", r.params, true)["mean_group_error"] for w, r in res.items()
+    }
     assert err[64] < err[1]
     phases = [h["phase"] for h in wide.history]
     assert "rescue" in phases and "rescue-wide" in phases

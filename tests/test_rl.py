@@ -320,6 +320,39 @@ def test_evaluate_gives_traces_a_labeller_can_use():
     assert res.frames is None
 
 
+def test_rollouts_spread_over_ray_tasks_are_the_rollouts_of_one_process():
+    """A shielded goal agent's noisy, goal-steered rollouts: five episodes in one process and
+    the same five spread over two Ray tasks give the same traces, returns, costs, seeds,
+    provenance and shield rates."""
+    import ray
+
+    from cospec.envs import get_case
+
+    case = get_case("goal", hazard_radius=0.2)
+    cfg = tiny(shield_candidates=8, shield_by="signal_model", observe_signals=True,
+               learning_starts=0, start_steps=0, lambda_warmup_steps=0, action_repeat=8)  # fmt: skip
+    agent = train(case, case.true_formula(), 64, cfg, progress=False)
+    assert agent.shield_active
+    goals = [(0.5, 0.5), (-0.5, 0.5), (0.5, -0.5), (-1.0, -1.0), (1.0, 0.0)]
+    kw = dict(formulas={"true": case.true_formula()}, seed=11, action_noise=0.3, noise_hold=4,
+              goals=goals, goal_reach=0.3)  # fmt: skip
+    one = agent.evaluate(5, **kw)
+    try:
+        spread = agent.evaluate(5, workers=2, **kw)
+    finally:
+        ray.shutdown()
+    np.testing.assert_array_equal(spread.traces.traces, one.traces.traces)
+    np.testing.assert_array_equal(spread.traces.lengths, one.traces.lengths)
+    assert spread.traces.provenance == one.traces.provenance
+    assert spread.seeds == one.seeds == [11 + i for i in range(5)]
+    np.testing.assert_array_equal(spread.returns, one.returns)
+    np.testing.assert_array_equal(spread.costs["true"], one.costs["true"])
+    np.testing.assert_array_equal(spread.shield_rates, one.shield_rates)
+    assert one.shield_rates is not None and len(set(one.returns)) > 1
+    with pytest.raises(ConfigError, match="workers must be a positive integer"):
+        agent.evaluate(2, workers=0)
+
+
 def test_evaluate_renders_frames():
     env = Cheetah(max_steps=20)
     env.env = __import__("safety_gymnasium").make(

@@ -5,7 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cospec.cli.run_cmd import add_baseline_workers_option, baseline_workers
+from cospec.cli.run_cmd import (
+    add_baseline_workers_option,
+    add_rollout_workers_option,
+    baseline_workers,
+    rollout_workers,
+)
 
 DEMO_CASE = "halfcheetah_velocity"
 
@@ -22,6 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true")
     add_baseline_workers_option(p)
+    add_rollout_workers_option(p)
     p.set_defaults(func=demo_command)
 
 
@@ -40,6 +46,6 @@ def demo_command(args: argparse.Namespace) -> int:
     resume = rd.settings.exists()
     settings = None if resume else settings_for(get_case(DEMO_CASE), "quick", seed=args.seed)
     summary = run(settings, args.out, resume=resume, progress=not args.quiet,
-                  baseline_workers=baseline_workers(args))  # fmt: skip
+                  baseline_workers=baseline_workers(args), rollout_workers=rollout_workers(args))  # fmt: skip
     print_result(summary, args.out)
     return 0

@@ -120,6 +120,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="continue the run in DIR from its last completed step")  # fmt: skip
     add_run_options(p)
     add_baseline_workers_option(p)
+    add_rollout_workers_option(p)
     p.set_defaults(func=run_command)
 
 
@@ -127,6 +128,21 @@ def add_baseline_workers_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--baseline-workers", type=int, default=None, metavar="N",
                    help="train the two baselines side by side in N Ray processes (default: 2 "
                    "where the machine has 2 cores or more, else 1)")  # fmt: skip
+
+
+def add_rollout_workers_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rollout-workers", type=int, default=1, metavar="N",
+                   help="spread each batch of rollouts (the query pool, the final evaluations) "
+                   "over N Ray processes, one core each; the same rollouts as with 1 "
+                   "(default: 1)")  # fmt: skip
+
+
+def rollout_workers(args: argparse.Namespace) -> int:
+    """The --rollout-workers asked for (checked)."""
+    n = args.rollout_workers
+    if n < 1:
+        raise ConfigError(f"--rollout-workers must be a positive integer, got {n}")
+    return n
 
 
 def baseline_workers(args: argparse.Namespace) -> int:
@@ -190,7 +206,7 @@ def run_command(args: argparse.Namespace) -> int:
     from cospec.envs import get_case
     from cospec.loop import LoopSettings, run
 
-    workers = baseline_workers(args)
+    workers, spread = baseline_workers(args), rollout_workers(args)
     if args.resume is not None:
         out = args.resume
         settings = LoopSettings.from_dict(_stored(out))
@@ -208,7 +224,7 @@ def run_command(args: argparse.Namespace) -> int:
         settings.validate()
         labeler = build_labeler(args, settings)
         summary = run(settings, out, resume=True, labeler=labeler, progress=not args.quiet,
-                      baseline_workers=workers)  # fmt: skip
+                      baseline_workers=workers, rollout_workers=spread)  # fmt: skip
     else:
         if not args.case:
             raise ConfigError(
@@ -223,7 +239,7 @@ def run_command(args: argparse.Namespace) -> int:
         )
         labeler = build_labeler(args, settings)
         summary = run(settings, out, labeler=labeler, progress=not args.quiet,
-                      baseline_workers=workers)  # fmt: skip
+                      baseline_workers=workers, rollout_workers=spread)  # fmt: skip
     print_result(summary, Path(out))
     return 0
 

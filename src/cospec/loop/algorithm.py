@@ -63,10 +63,12 @@ class Run:
         labeler: Any = None,
         progress: bool = True,
         log: Callable[[str], None] = print,
+        rollout_workers: int = 1,
     ):
         from cospec.envs import get_case
 
         self.settings = settings
+        self.rollout_workers = int(rollout_workers)  # Ray tasks per batch of rollouts
         self.rd = RunDir(out_dir)
         self.case = get_case(settings.case)
         self.template = self.case.template_formula()
@@ -264,6 +266,7 @@ class Run:
                 noise_hold=s.pool_noise_hold,
                 goals=[(t["x"], t["y"]) for t in targets] if part == len(plan) else None,
                 goal_reach=s.pool_steer_reach if part == len(plan) else None,
+                workers=self.rollout_workers,
             )
             parts.append(res)
             frames += list(res.frames or [])
@@ -678,9 +681,8 @@ class Run:
         formulas = {"learned": learned}
         if self.true_formula is not None:
             formulas["true"] = self.true_formula
-        res = agent.evaluate(
-            self.settings.eval_episodes, formulas=formulas, seed=self.settings.seed + FINAL_SEED
-        )
+        res = agent.evaluate(self.settings.eval_episodes, formulas=formulas,
+                             seed=self.settings.seed + FINAL_SEED, workers=self.rollout_workers)  # fmt: skip
         traces = _with_iteration(res.traces, 0, policy=method)
         info: dict[str, Any] = {
             "method": method,
@@ -753,6 +755,7 @@ def run(
     progress: bool = True,
     log: Callable[[str], None] = print,
     baseline_workers: int = 1,
+    rollout_workers: int = 1,
 ) -> dict[str, Any]:
     """Run (or resume) Algorithm 1 and its baselines in ``out_dir``; returns the summary.
 
@@ -762,7 +765,12 @@ def run(
     finished run hands back the policy the new rule picks) are taken over.
 
     ``baseline_workers`` > 1: the two baselines train side by side as Ray tasks (the same
-    agents as one after the other; a machine setting, not part of the run's settings)."""
+    agents as one after the other; a machine setting, not part of the run's settings).
+    ``rollout_workers`` > 1: each batch of rollouts (the pool, the final evaluations) is spread
+    over that many Ray tasks, with the same results as in one process (also a machine
+    setting)."""
+    if not isinstance(rollout_workers, int) or rollout_workers < 1:
+        raise ConfigError(f"rollout_workers must be a positive integer, got {rollout_workers!r}")
     rd = RunDir(out_dir)
     if resume:
         if not rd.settings.exists():
@@ -788,15 +796,28 @@ def run(
         settings = stored
     elif settings is None:
         raise ConfigError("settings are required for a new run")
-    r = Run(settings, out_dir, labeler=labeler, progress=progress, log=log)
+    r = Run(settings, out_dir, labeler=labeler, progress=progress, log=log,
+            rollout_workers=rollout_workers)  # fmt: skip
     r.prepare(resume)
     if hasattr(r.labeler, "start"):  # a web page: say where it is before the first training
         r.labeler.start(rd.root)
+    ray_started = False
     try:
+        if rollout_workers > 1:
+            from cospec.raycluster import connect
+
+            # one local Ray for the rollouts and the baselines begun beside ours' loop, sized
+            # so that neither waits for the other's cores (the system shares them)
+            ahead = min(baseline_workers, 2) if settings.baselines and baseline_workers > 1 else 0
+            ray_started = connect(None, num_cpus=rollout_workers + ahead * r.rl_config.threads)
         return _run(r, settings, rd, log, baseline_workers)
     finally:
         if hasattr(r.labeler, "close"):
             r.labeler.close()
+        if ray_started:
+            import ray
+
+            ray.shutdown()
 
 
 def _run(r: Run, settings: LoopSettings, rd: RunDir, log, baseline_workers: int) -> dict[str, Any]:

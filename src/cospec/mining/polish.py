@@ -61,8 +61,8 @@ class PolishSettings:
     def validate(self) -> None:
         from cospec.errors import ConfigError
 
-        for name in ("starts", "steps", "hop_candidates", "hop_steps", "hop_patience",
-                     "rescue_widen"):
+        counts = ("starts", "steps", "hop_candidates", "hop_steps", "hop_patience", "rescue_widen")
+        for name in counts:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ConfigError(f"polish.{name} must be a positive integer, got {v!r}")

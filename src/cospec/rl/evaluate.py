@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import torch
 import torch._dynamo  # noqa: F401 - must precede MuJoCo's EGL (see cospec.rl.__init__)
 
 from cospec.errors import ConfigError
@@ -158,6 +159,63 @@ def _run_episodes(
     return signals_per_ep, returns, lengths, env_costs, frames, seeds, rates
 
 
+def _episodes_in_tasks(
+    agent: Any,
+    n_episodes: int,
+    seed: int | None,
+    render_every: int,
+    action_noise: float,
+    noise_hold: int,
+    goals: Any,
+    goal_reach: float | None,
+    workers: int,
+):
+    """_run_episodes's outputs for ``n_episodes`` split into ``workers`` consecutive chunks,
+    each run by a Ray task on a copy of the agent (episode i keeps seed base + i)."""
+    import ray
+
+    from cospec.raycluster import connect
+
+    connect(None)
+    base = EVAL_SEED_BASE + agent.total_steps if seed is None else int(seed)
+    # the formula travels as an object: its text may round the constants the shield uses
+    state = ray.put((agent.state_dict(include_buffer=False), agent.formula))
+    # one core a task: the policy's calls are small (one observation), so cores serve more
+    # episodes at once better than more threads serve one
+    threads = 1
+    task = ray.remote(num_cpus=threads, max_retries=0)(_episodes_task)
+    refs = []
+    for chunk in np.array_split(np.arange(n_episodes), min(workers, n_episodes)):
+        i0, n = int(chunk[0]), len(chunk)
+        part = None if goals is None else goals[i0 : i0 + n]
+        refs.append(task.remote(state, threads, n, base + i0, render_every, action_noise,
+                                noise_hold, part, goal_reach))  # fmt: skip
+    try:
+        chunks = ray.get(refs)
+    except ray.exceptions.RayTaskError as exc:
+        raise exc.as_instanceof_cause() from None
+    out = [sum((list(c[j]) for c in chunks), []) for j in range(6)]
+    rates = None if chunks[0][6] is None else np.concatenate([c[6] for c in chunks])
+    return (*out, rates)
+
+
+def _episodes_task(state: Any, threads: int, n: int, seed: int, render_every: int,
+                   action_noise: float, noise_hold: int, goals: Any, goal_reach: float | None):  # fmt: skip
+    """The body of one of _episodes_in_tasks's Ray tasks."""
+    from cospec.rl.td3 import Agent
+
+    torch.set_num_threads(threads)
+    agent_state, formula = state
+    agent = Agent.from_state_dict(agent_state, device="cpu")
+    agent.formula = formula
+    env, _ = eval_env(agent, render_every > 0, None)
+    try:
+        return _run_episodes(agent, env, n, seed, render_every, action_noise, noise_hold, goals,
+                             goal_reach)  # fmt: skip
+    finally:
+        env.close()
+
+
 def evaluate(
     agent: Any,
     n_episodes: int,
@@ -169,6 +227,7 @@ def evaluate(
     noise_hold: int = 1,
     goals: Any = None,
     goal_reach: float | None = None,
+    workers: int = 1,
 ) -> EvalResult:
     """Run `n_episodes` episodes of the agent's policy (deterministic unless `action_noise`).
 
@@ -187,7 +246,10 @@ def evaluate(
     ends when it gets there (or at the episode length); provenance ``goal`` records it.
     ``goal_reach`` (m, with ``goals``): "there" is within this distance of the goal's centre
     instead of the task's goal size, so the trace reaches the point itself (provenance
-    ``goal_reach``).
+    ``goal_reach``). ``workers`` > 1 spreads the episodes over that many Ray tasks (each a
+    copy of the agent without its replay buffer on its own env; a local Ray is started if
+    none runs, and left running for later calls): the same episodes, seeds and results as in
+    one process, since each episode depends on its own seed alone.
     """
     if not isinstance(n_episodes, (int, np.integer)) or n_episodes <= 0:
         raise ConfigError(f"n_episodes must be a positive integer, got {n_episodes!r}")
@@ -197,6 +259,8 @@ def evaluate(
         raise ConfigError(f"action_noise must be a finite number >= 0, got {action_noise!r}")
     if not isinstance(noise_hold, (int, np.integer)) or noise_hold < 1:
         raise ConfigError(f"noise_hold must be a positive integer, got {noise_hold!r}")
+    if not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ConfigError(f"workers must be a positive integer, got {workers!r}")
     if goals is not None:
         goals = [tuple(float(v) for v in g) for g in goals]
         if len(goals) != n_episodes or any(len(g) != 2 for g in goals):
@@ -206,15 +270,21 @@ def evaluate(
     from cospec.traces import TraceSet
 
     fs = _formulas(agent, formulas)
-    env, made = eval_env(agent, render_every > 0, env)
-    try:
-        episodes = _run_episodes(
-            agent, env, int(n_episodes), seed, render_every, action_noise, int(noise_hold), goals,
-            goal_reach,
+    if workers > 1 and n_episodes > 1 and env is None:
+        episodes = _episodes_in_tasks(
+            agent, int(n_episodes), seed, render_every, action_noise, int(noise_hold), goals,
+            goal_reach, int(workers),
         )  # fmt: skip
-    finally:
-        if made:
-            env.close()
+    else:
+        env, made = eval_env(agent, render_every > 0, env)
+        try:
+            episodes = _run_episodes(
+                agent, env, int(n_episodes), seed, render_every, action_noise, int(noise_hold),
+                goals, goal_reach,
+            )  # fmt: skip
+        finally:
+            if made:
+                env.close()
     signals_per_ep, returns, lengths, env_costs, frames, seeds, shield_rates = episodes
     longest = max(len(s) for s in signals_per_ep)
     traces = np.stack(

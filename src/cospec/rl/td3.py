@@ -475,6 +475,7 @@ class Agent:
         noise_hold: int = 1,
         goals: Any = None,
         goal_reach: float | None = None,
+        workers: int = 1,
     ) -> Any:
         """Rollouts (deterministic unless ``action_noise``); see cospec.rl.evaluate.evaluate."""
         from cospec.rl.evaluate import evaluate
@@ -482,6 +483,7 @@ class Agent:
         return evaluate(
             self, n_episodes, formulas=formulas, seed=seed, render_every=render_every, env=env,
             action_noise=action_noise, noise_hold=noise_hold, goals=goals, goal_reach=goal_reach,
+            workers=workers,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ persistence
