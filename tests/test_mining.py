@@ -456,40 +456,6 @@ def test_rescue_rounds_polish_again_from_where_the_version_space_walked() -> Non
         PolishSettings(rescues=-1).validate()
 
 
-def test_a_rescue_round_that_does_not_lower_the_rate_is_retried_with_more_hop_places() -> None:
-    """With 4 hop places a block the rescue round finds nothing and, without the retry, the
-    fit ends above rate 0; the retry with 64 times as many reaches rate 0 nearer the truth,
-    after the same evaluations up to it."""
-    from cospec.mining import VersionSpaceSettings
-    from cospec.mining.polish import PolishSettings
-    from cospec.mining.synthetic import HAZARD_CENTRES, hazard_template, hazard_truth, hazard_walks
-
-    ts = hazard_walks(120, seed=5)
-    true = hazard_truth(HAZARD_CENTRES)
-    b = {p: (-2.0, 2.0) for p in true}
-    lost = {**true, "cx2": -1.9, "cy2": -1.9}
-    vs = VersionSpaceSettings(keep=16, chains=2, steps=5, rounds=1)
-    res = {}
-    for widen in (1, 64):
-        pol = PolishSettings(starts=1, steps=3, hops=1, hop_candidates=4, hop_steps=3,
-                             rescues=2, rescue_widen=widen)  # fmt: skip
-        res[widen] = fit(hazard_template(4), ts, b, method="random", budget=2, seed=0,
-                         starts=[lost], polish=pol, version_space=vs)  # fmt: skip
-    plain, wide = res[1], res[64]
-    assert plain.mcr > 0.01 and wide.mcr == 0.0
-    err = {
-        w: parameter_error("hazards", r.params, true)["mean_group_error"] for w, r in res.items()
-    }
-    assert err[64] < err[1]
-    phases = [h["phase"] for h in wide.history]
-    assert "rescue" in phases and "rescue-wide" in phases
-    assert "rescue-wide" not in [h["phase"] for h in plain.history]
-    n = phases.index("rescue-wide")
-    assert [h["params"] for h in wide.history[:n]] == [h["params"] for h in plain.history[:n]]
-    with pytest.raises(ConfigError, match=r"polish.rescue_widen must be a positive integer"):
-        PolishSettings(rescue_widen=0).validate()
-
-
 def test_a_warm_start_from_an_earlier_fit_keeps_what_it_found() -> None:
     """A fit to more labels that starts from the earlier fit is never worse on them than it,
     where the same small search from scratch is far off (both without polish)."""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -183,29 +182,23 @@ def fit(
         timing["version_space_s"] = time.perf_counter() - t0
         # rescue: while the rate is above 0, polish again from the best points (the walk may
         # have reached a lower rate than search and polish, and its members are among them),
-        # and walk again; a round that does not lower the rate is retried once with
-        # ``rescue_widen`` times the hop candidates, and a widened one that does not ends them
+        # and walk again; stop at rate 0 or at a round that does not lower the rate
         rescues = polish_s.rescues if polish_s is not None else 0
-        widen = 1
         for r in range(1, rescues + 1):
             before = float(problem.rates.min())
             if before == 0.0:
                 break
             t0 = time.perf_counter()
-            round_s = dataclasses.replace(polish_s, hop_candidates=polish_s.hop_candidates * widen)
-            pol = run_polish(problem, distinct_best(problem, polish_s.starts), round_s,
+            pol = run_polish(problem, distinct_best(problem, polish_s.starts), polish_s,
                              blocks=blocks, seed=seed, stream=r)  # fmt: skip
-            tag = "rescue" if widen == 1 else "rescue-wide"
-            phase += [tag + ph[len("polish") :] for ph in pol.phase]
+            phase += ["rescue" + ph[len("polish") :] for ph in pol.phase]
             improved = float(problem.rates.min()) < before
             if improved:
                 vs = sample_version_space(problem, vs_s, seed=seed + r, blocks=parts)
                 phase += ["version-space"] * len(vs.members)
             timing["rescue_s"] = timing.get("rescue_s", 0.0) + time.perf_counter() - t0
             if not improved:
-                if widen > 1 or polish_s.rescue_widen == 1:
-                    break
-                widen = polish_s.rescue_widen
+                break
         if tiebreak == "centre":
             centre = np.array([vs.centre[n] for n in names])
             problem.evaluate(centre[None])

@@ -53,16 +53,11 @@ class PolishSettings:
     # while the last one lowered the rate: the goal's fit 7 (seed 0) was left at rate 0.011
     # and 2.26 m off without one (docs/mining.md)
     rescues: int = 2
-    # a rescue round that did not lower the rate is tried once more (within ``rescues``) with
-    # this many times the hop candidates: 1024 left the goal's fit 4 (seed 1) at rate 0.016
-    # where 8192 reached rate 0 on the same labels (docs/mining.md); 1 turns the retry off
-    rescue_widen: int = 8
 
     def validate(self) -> None:
         from cospec.errors import ConfigError
 
-        counts = ("starts", "steps", "hop_candidates", "hop_steps", "hop_patience", "rescue_widen")
-        for name in counts:
+        for name in ("starts", "steps", "hop_candidates", "hop_steps", "hop_patience"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ConfigError(f"polish.{name} must be a positive integer, got {v!r}")
