@@ -46,6 +46,7 @@ def demo_command(args: argparse.Namespace) -> int:
     resume = rd.settings.exists()
     settings = None if resume else settings_for(get_case(DEMO_CASE), "quick", seed=args.seed)
     summary = run(settings, args.out, resume=resume, progress=not args.quiet,
-                  baseline_workers=baseline_workers(args), rollout_workers=rollout_workers(args))  # fmt: skip
+                  baseline_workers=baseline_workers(args),
+                  rollout_workers=rollout_workers(args))  # fmt: skip
     print_result(summary, args.out)
     return 0

@@ -246,10 +246,10 @@ def evaluate(
     ends when it gets there (or at the episode length); provenance ``goal`` records it.
     ``goal_reach`` (m, with ``goals``): "there" is within this distance of the goal's centre
     instead of the task's goal size, so the trace reaches the point itself (provenance
-    ``goal_reach``). ``workers`` > 1 spreads the episodes over that many Ray tasks (each a
-    copy of the agent without its replay buffer on its own env; a local Ray is started if
-    none runs, and left running for later calls): the same episodes, seeds and results as in
-    one process, since each episode depends on its own seed alone.
+    ``goal_reach``). ``workers`` > 1 (without ``env``) spreads the episodes over that many Ray
+    tasks (each a copy of the agent without its replay buffer on its own env; a local Ray is
+    started if none runs, and left running for later calls): the same episodes, seeds and
+    results as in one process, since each episode depends on its own seed alone.
     """
     if not isinstance(n_episodes, (int, np.integer)) or n_episodes <= 0:
         raise ConfigError(f"n_episodes must be a positive integer, got {n_episodes!r}")
