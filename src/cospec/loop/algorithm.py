@@ -808,7 +808,7 @@ def run(
 
             # one local Ray for the rollouts and the baselines begun beside ours' loop, sized
             # so that neither waits for the other's cores (the system shares them)
-            ahead = min(baseline_workers, 2) if settings.baselines and baseline_workers > 1 else 0
+            ahead = min(baseline_workers, len(r._baseline_kinds())) if baseline_workers > 1 else 0
             ray_started = connect(None, num_cpus=rollout_workers + ahead * r.rl_config.threads)
         return _run(r, settings, rd, log, baseline_workers)
     finally:

@@ -180,31 +180,30 @@ def _episodes_in_tasks(
     base = EVAL_SEED_BASE + agent.total_steps if seed is None else int(seed)
     # the formula travels as an object: its text may round the constants the shield uses
     state = ray.put((agent.state_dict(include_buffer=False), agent.formula))
-    # one core a task: the policy's calls are small (one observation), so cores serve more
-    # episodes at once better than more threads serve one
-    threads = 1
-    task = ray.remote(num_cpus=threads, max_retries=0)(_episodes_task)
+    # one core a task (and one torch thread, _episodes_task): the policy's calls are small (one
+    # observation), so cores serve more episodes at once better than more threads serve one
+    task = ray.remote(num_cpus=1, max_retries=0)(_episodes_task)
     refs = []
     for chunk in np.array_split(np.arange(n_episodes), min(workers, n_episodes)):
         i0, n = int(chunk[0]), len(chunk)
         part = None if goals is None else goals[i0 : i0 + n]
-        refs.append(task.remote(state, threads, n, base + i0, render_every, action_noise,
-                                noise_hold, part, goal_reach))  # fmt: skip
+        refs.append(task.remote(state, n, base + i0, render_every, action_noise, noise_hold,
+                                part, goal_reach))  # fmt: skip
     try:
         chunks = ray.get(refs)
     except ray.exceptions.RayTaskError as exc:
         raise exc.as_instanceof_cause() from None
-    out = [sum((list(c[j]) for c in chunks), []) for j in range(6)]
+    out = [[item for c in chunks for item in c[j]] for j in range(6)]
     rates = None if chunks[0][6] is None else np.concatenate([c[6] for c in chunks])
     return (*out, rates)
 
 
-def _episodes_task(state: Any, threads: int, n: int, seed: int, render_every: int,
-                   action_noise: float, noise_hold: int, goals: Any, goal_reach: float | None):  # fmt: skip
+def _episodes_task(state: Any, n: int, seed: int, render_every: int, action_noise: float,
+                   noise_hold: int, goals: Any, goal_reach: float | None):  # fmt: skip
     """The body of one of _episodes_in_tasks's Ray tasks."""
     from cospec.rl.td3 import Agent
 
-    torch.set_num_threads(threads)
+    torch.set_num_threads(1)
     agent_state, formula = state
     agent = Agent.from_state_dict(agent_state, device="cpu")
     agent.formula = formula
