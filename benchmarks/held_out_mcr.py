@@ -8,7 +8,10 @@ formula (the oracle):
   200-400 traces by other policies than ours; never fitted by cospec's runs, which make their
   own initial data);
 - ``others``: every rollout of every iteration's pool of the *other* runs (their policies'
-  rollouts, the noisy and steered ones included), which this run never saw.
+  rollouts, the noisy and steered ones included), which this run never saw;
+- ``finals``: the final evaluation rollouts of every method (ours and the baselines trained
+  beside it) of every run given, its own included: no run fits its final rollouts, so this is
+  issue 12's held-out set, pooled over the seeds.
 
 The runs' own final rollouts (``summary.json``'s held-out MCR) are one policy's, mostly safe;
 these sets hold both classes in numbers. Prints per run the labels its fit used, the mean
@@ -69,11 +72,14 @@ def main(argv: list[str] | None = None) -> int:
         pools.append(
             labelled(TraceSet.concat([TraceSet.load(f) for f in files])) if files else None
         )
+    finals = [TraceSet.load(f) for rd in rds for f in sorted(rd.final.glob("*.npz"))]
+    finals = labelled(TraceSet.concat(finals)) if finals else None
     rows = []
     for i, rd in enumerate(rds):
         k, result = _latest_fit(rd, args.iteration)
         others = [p for j, p in enumerate(pools) if j != i and p is not None]
-        sets = {"paper": paper, "others": TraceSet.concat(others) if others else None}
+        sets = {"paper": paper, "others": TraceSet.concat(others) if others else None,
+                "finals": finals}
         row = {"run": str(rd.root), "iteration": k, "labels": result.n_safe + result.n_unsafe,
                "fit_mcr": result.mcr,
                "error": headline_error(case.name, result.params, case.true_params)}  # fmt: skip
@@ -92,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         )  # fmt: skip
         print(f"{rd.root.name}: fit {k}, {row['labels']} labels, rate {row['fit_mcr']:.4f}, "
               f"error {row['error']:.3f}; held-out MCR {held}", flush=True)  # fmt: skip
-    for name in ("paper", "others"):
+    for name in ("paper", "others", "finals"):
         vals = [r[name]["mcr_learned"] for r in rows if name in r]
         if vals:
             print(f"{name}: mean {sum(vals) / len(vals):.4f}, worst {max(vals):.4f}")
