@@ -78,8 +78,11 @@ def main(argv: list[str] | None = None) -> int:
     for i, rd in enumerate(rds):
         k, result = _latest_fit(rd, args.iteration)
         others = [p for j, p in enumerate(pools) if j != i and p is not None]
-        sets = {"paper": paper, "others": TraceSet.concat(others) if others else None,
-                "finals": finals}
+        sets = {
+            "paper": paper,
+            "others": TraceSet.concat(others) if others else None,
+            "finals": finals,
+        }
         row = {"run": str(rd.root), "iteration": k, "labels": result.n_safe + result.n_unsafe,
                "fit_mcr": result.mcr,
                "error": headline_error(case.name, result.params, case.true_params)}  # fmt: skip
