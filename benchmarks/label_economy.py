@@ -30,6 +30,13 @@ from typing import Any
 
 import numpy as np
 
+from cospec.cli.run_cmd import (
+    add_baseline_workers_option,
+    add_rollout_workers_option,
+    baseline_workers,
+    rollout_workers,
+)
+
 LOOPS = {
     "paper": {"queries": "all", "stop_rule": "paper", "fit_polish": False, "final_policy": "last"},
     "cospec": {},
@@ -41,16 +48,19 @@ TARGETS = {  # labels (initial 20 included), error, held-out MCR: the issue's ta
 }
 
 
-def run_one(case_name: str, preset: str, seed: int, loop: str, out: Path, extra: dict) -> dict:
+def run_one(case_name: str, preset: str, seed: int, loop: str, out: Path, extra: dict,
+            workers: dict[str, int]) -> dict:  # fmt: skip
+    """One loop's summary: read if finished, else resumed or run (``workers``: run()'s
+    baseline_workers and rollout_workers, which do not change the results)."""
     from cospec.envs import get_case
     from cospec.loop import run, settings_for
 
     if (out / "summary.json").exists():
         return json.loads((out / "summary.json").read_text())
     if (out / "settings.json").exists():
-        return run(None, out, resume=True, progress=False)
+        return run(None, out, resume=True, progress=False, **workers)
     settings = settings_for(get_case(case_name), preset, seed=seed, **LOOPS[loop], **extra)
-    return run(settings, out, progress=False)
+    return run(settings, out, progress=False, **workers)
 
 
 def error_of(summary: dict) -> float | None:
@@ -108,8 +118,11 @@ def main() -> None:
                     help="skip the baselines (faster; the held-out set is then ours alone)")  # fmt: skip
     ap.add_argument("--max-iterations", type=int, default=None)
     ap.add_argument("--json", type=Path, default=None, help="write the rows here")
+    add_baseline_workers_option(ap)
+    add_rollout_workers_option(ap)
     args = ap.parse_args()
     loops = [args.only] if args.only else list(LOOPS)
+    workers = {"baseline_workers": baseline_workers(args), "rollout_workers": rollout_workers(args)}
     rows = []
     for seed in args.seeds:
         summaries, dirs = {}, []
@@ -120,7 +133,7 @@ def main() -> None:
             if loop == "cospec" and args.label_budget is not None:
                 extra["label_budget"] = args.label_budget
             out = args.out / f"{args.case}-{args.preset}-s{seed}-{loop}"
-            summaries[loop] = run_one(args.case, args.preset, seed, loop, out, extra)
+            summaries[loop] = run_one(args.case, args.preset, seed, loop, out, extra, workers)
             dirs.append(out)
             print(f"{loop} seed {seed}: {summaries[loop]['stop_reason']}", flush=True)
         for loop, s in summaries.items():
