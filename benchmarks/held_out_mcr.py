@@ -13,8 +13,8 @@ formula (the oracle):
   beside it) of every run given, its own included: no run fits its final rollouts, so this is
   issue 12's held-out set, pooled over the seeds.
 
-The runs' own final rollouts (``summary.json``'s held-out MCR) are one policy's, mostly safe;
-these sets hold both classes in numbers. Prints per run the labels its fit used, the mean
+A run without baselines has only ours' final rollouts (``summary.json``'s held-out MCR): one
+policy's, mostly safe; ``paper`` and ``others`` hold both classes in numbers. Prints per run the labels its fit used, the mean
 matched centre error (hazard templates) or largest absolute error, and the balanced MCR of the
 learned and of the true formula on each set (the true one is 0 by construction: a check), then
 the mean and worst over the runs.
