@@ -14,10 +14,10 @@ formula (the oracle):
   issue 12's held-out set, pooled over the seeds.
 
 A run without baselines has only ours' final rollouts (``summary.json``'s held-out MCR): one
-policy's, mostly safe; ``paper`` and ``others`` hold both classes in numbers. Prints per run the labels its fit used, the mean
-matched centre error (hazard templates) or largest absolute error, and the balanced MCR of the
-learned and of the true formula on each set (the true one is 0 by construction: a check), then
-the mean and worst over the runs.
+policy's, mostly safe; ``paper`` and ``others`` hold both classes in numbers. Prints per run
+the labels its fit used, the mean matched centre error (hazard templates) or largest absolute
+error, and the balanced MCR of the learned and of the true formula on each set (the true one is
+0 by construction: a check), then the mean and worst over the runs.
 
     .venv/bin/python benchmarks/held_out_mcr.py RUN_DIR RUN_DIR ... [--iteration K] [--out F.json]
 """
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         pools.append(
             labelled(TraceSet.concat([TraceSet.load(f) for f in files])) if files else None
         )
-    finals = [TraceSet.load(f) for rd in rds for f in sorted(rd.final.glob("*.npz"))]
+    finals = [f for f in (rd.final_rollouts() for rd in rds) if f is not None]
     finals = labelled(TraceSet.concat(finals)) if finals else None
     rows = []
     for i, rd in enumerate(rds):

@@ -73,10 +73,11 @@ def error_of(summary: dict) -> float | None:
 def common_held_out_mcr(case_name: str, summary: dict, dirs: list[Path]) -> float | None:
     """Balanced MCR of ``summary``'s learned formula on the final rollouts of all ``dirs``."""
     from cospec import stl
+    from cospec.loop.rundir import RunDir
     from cospec.mining import balanced_mcr
     from cospec.traces import TraceSet
 
-    sets = [TraceSet.load(p) for d in dirs for p in sorted((d / "final").glob("*.npz"))]
+    sets = [f for f in (RunDir(d).final_rollouts() for d in dirs) if f is not None]
     held = TraceSet.concat(sets).labelled if sets else None
     if held is None or len(held) == 0:
         return None

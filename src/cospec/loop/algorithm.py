@@ -735,8 +735,8 @@ class Run:
         method (labelled by the oracle; never used for fitting)."""
         from cospec.mining import balanced_mcr
 
-        sets = [TraceSet.load(p) for p in sorted(self.rd.final.glob("*.npz"))]
-        held = TraceSet.concat(sets).labelled if sets else None
+        finals = self.rd.final_rollouts()
+        held = finals.labelled if finals is not None else None
         if self.true_formula is None or held is None or len(held) == 0:
             return {"mcr_learned": None, "mcr_true": None, "held_out": None}
         return {

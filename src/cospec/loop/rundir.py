@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from cospec.fileio import atomic_write, read_json, write_json
+from cospec.traces import TraceSet
 
 BASELINE_KINDS = ("unconstrained", "true_stl")
 
@@ -81,6 +82,11 @@ class RunDir:
 
     def records(self) -> list[dict[str, Any]]:
         return [read_json(self.iteration(k) / "record.json") for k in self.completed_iterations()]
+
+    def final_rollouts(self) -> TraceSet | None:
+        """The final evaluation rollouts of every method, as one TraceSet (None before any)."""
+        sets = [TraceSet.load(p) for p in sorted(self.final.glob("*.npz"))]
+        return TraceSet.concat(sets) if sets else None
 
     def write_iterations_csv(self, records: list[dict[str, Any]]) -> None:
         """The per-iteration table, rewritten whole (atomically) after each iteration."""
