@@ -6,12 +6,15 @@ and the same torch thread count. Reported: environment steps per second over the
 which every step also does an update, each figure with the CPU or card that produced it.
 
 1. Update cost on each device: ms per TD3Lag update with the critics as separate MLPs and as
-   one batched ensemble (``fused_critics``), on the same minibatches, interleaved.
+   one batched ensemble (``fused_critics``), in each of ``--precisions`` (``fp32``; ``bf16``:
+   the hidden layers' matmuls in bfloat16, see TD3Config.precision), on the same minibatches,
+   interleaved, at 256x256 (``--widths 256,128,64`` adds the presets' smaller sizes).
 2. cospec beside OmniSafe on the CPU, side by side (``--sequential``: one after the other), one
    env each (``--side-envs N``: cospec with N envs, still one update per env step; OmniSafe
-   keeps its one env): the ratio is the target of issue 11 (>= 2x).
-3. cospec alone on ``--device`` with ``num_envs`` N = each of ``--envs``, one run after the
-   other (with ``--device cuda`` the CPU figure is part 2's).
+   keeps its one env), once per precision of cospec (OmniSafe is always float32): the ratio is
+   the target of issue 11 (>= 2x).
+3. cospec alone on ``--device`` with ``num_envs`` N = each of ``--envs``, in each precision, one
+   run after the other (with ``--device cuda`` the CPU figure is part 2's).
 
 OmniSafe runs where its virtualenv is installed (``--omnisafe-python``, default
 .venv-omnisafe/bin/python; ``--install-omnisafe`` creates it: ``pip install
@@ -19,7 +22,8 @@ safety-gymnasium==1.0.0 omnisafe==0.5.0``, as a plain ``pip install omnisafe==0.
 to safety-gymnasium 0.4.1). Sized to finish in under 5 minutes with the defaults.
 
     .venv/bin/python benchmarks/train_throughput.py [--device auto|cpu|cuda[:i]] [--envs 1,2,4]
-        [--steps 2500] [--start 1000] [--threads 1] [--sequential]
+        [--steps 2500] [--start 1000] [--threads 1] [--precisions fp32,bf16]
+        [--widths 256] [--sequential]
 """
 
 from __future__ import annotations
@@ -123,7 +127,10 @@ def run_omnisafe(
             text=True,
         )
     if res.returncode != 0:
-        raise RuntimeError(f"OmniSafe run failed:\n{res.stderr[-3000:]}")
+        raise RuntimeError(
+            f"OmniSafe run failed (exit status {res.returncode}):\n{res.stderr[-3000:]}"
+            f"{res.stdout[-1000:]}"
+        )
     data = json.loads(res.stdout.strip().splitlines()[-1])
     learning = [r for r in data["rows"] if int(float(r["TotalEnvSteps"])) - spe >= start]
     seconds = sum(float(r["Time/Epoch"]) for r in learning)  # total steps / total time
@@ -141,11 +148,12 @@ COSPEC_SCRIPT = textwrap.dedent(
     from cospec.rl import preset, train
     steps, start, spe, threads, device, n = (int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]),
                                              int(sys.argv[4]), sys.argv[5], int(sys.argv[6]))
+    precision = sys.argv[7]
     cfg = preset("paper", "circle").replace(
         hidden_sizes=(256, 256), batch_size=256, update_every=1, start_steps=start,
         learning_starts=start, steps_per_epoch=spe, torch_threads=threads,
         actor_uses_min_q=False, max_grad_norm=40.0, lambda_warmup_steps=0, device=device,
-        num_envs=n)
+        num_envs=n, precision=precision)
     case = get_case("circle")
     envs = [make(case, seed=i) for i in range(n)]
     with tempfile.TemporaryDirectory() as out:
@@ -159,10 +167,12 @@ COSPEC_SCRIPT = textwrap.dedent(
 )
 
 
-def run_cospec(steps: int, start: int, spe: int, threads: int, device: str, n_envs: int) -> dict:
+def run_cospec(
+    steps: int, start: int, spe: int, threads: int, device: str, n_envs: int, precision: str
+) -> dict:
     """cospec's TD3Lag on the circle case with `n_envs` envs, configured like the OmniSafe run."""
     cmd = [sys.executable, "-c", COSPEC_SCRIPT]
-    cmd += [str(steps), str(start), str(spe), str(threads), device, str(n_envs)]
+    cmd += [str(steps), str(start), str(spe), str(threads), device, str(n_envs), precision]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if res.returncode != 0:
         raise RuntimeError(f"cospec run failed:\n{res.stderr[-3000:]}")
@@ -189,21 +199,25 @@ UPDATE_SCRIPT = textwrap.dedent(
     import numpy as np, torch
     from cospec.rl import Agent, TD3Config
     device, threads, n = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+    precisions, width = sys.argv[4].split(","), int(sys.argv[5])
     torch.set_num_threads(threads)
     obs_dim, act_dim = 28, 2  # SafetyPointCircle1
     agents = {}
-    for fused in ("off", "on"):
-        cfg = TD3Config(hidden_sizes=(256, 256), batch_size=256, buffer_size=5000, device=device,
-                        fused_critics=fused, max_grad_norm=40.0, actor_uses_min_q=False)
-        agents[fused] = Agent(obs_dim, act_dim, -np.ones(act_dim), np.ones(act_dim), ("x",), cfg,
-                              algo="td3lag")
+    for precision in precisions:
+        for fused in ("off", "on"):
+            cfg = TD3Config(hidden_sizes=(width, width), batch_size=256, buffer_size=5000,
+                            device=device, fused_critics=fused, max_grad_norm=40.0,
+                            actor_uses_min_q=False, precision=precision)
+            agents[f"{precision} {fused}"] = Agent(obs_dim, act_dim, -np.ones(act_dim),
+                                                   np.ones(act_dim), ("x",), cfg, algo="td3lag")
     rng = np.random.default_rng(0)
     for _ in range(5000):
         row = (rng.normal(size=obs_dim), rng.uniform(-1, 1, act_dim), rng.normal(),
                rng.normal(size=obs_dim), False, rng.normal(size=1), float(rng.random() < 0.2))
         for a in agents.values():
             a.buffer.add(*row)
-    sync = torch.cuda.synchronize if agents["off"].device.type == "cuda" else (lambda: None)
+    first = next(iter(agents.values()))
+    sync = torch.cuda.synchronize if first.device.type == "cuda" else (lambda: None)
     times = {k: [] for k in agents}
     for a in agents.values():
         for _ in range(20):  # warm-up
@@ -219,9 +233,11 @@ UPDATE_SCRIPT = textwrap.dedent(
 )
 
 
-def run_updates(device: str, threads: int, n: int) -> dict:
-    """Median ms per TD3Lag update on `device`: plain critics ("off") and the ensemble ("on")."""
+def run_updates(device: str, threads: int, n: int, precisions: list[str], width: int) -> dict:
+    """Median ms per TD3Lag update of `width` x `width` networks on `device`, keyed
+    "PRECISION off" (plain critics) and "PRECISION on" (the ensemble)."""
     cmd = [sys.executable, "-c", UPDATE_SCRIPT, device, str(threads), str(n)]
+    cmd += [",".join(precisions), str(width)]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if res.returncode != 0:
         raise RuntimeError(f"update benchmark failed:\n{res.stderr[-3000:]}")
@@ -258,6 +274,19 @@ def device_name(device: str) -> str:
     return f"GPU {torch.cuda.get_device_name(index)} ({device}); {cpu_name()}"
 
 
+def bf16_note(device: str, precision: str) -> str:
+    """', no native bfloat16' where `precision` is bf16 and `device` multiplies it emulated."""
+    import torch
+
+    from cospec.rl.device import native_bf16
+
+    if precision != "bf16":
+        return ""
+    dev = torch.device("cuda" if device == "auto" and torch.cuda.is_available() else
+                       ("cpu" if device == "auto" else device))  # fmt: skip
+    return "" if native_bf16(dev) else ", no native bfloat16"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:i (default auto)")
@@ -267,6 +296,10 @@ def main() -> None:
     ap.add_argument("--epoch", type=int, default=500, help="steps per epoch (timing window)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads for each run")
     ap.add_argument("--updates", type=int, default=50, help="updates per timing round (part 1)")
+    ap.add_argument("--widths", default="256", help="hidden widths of part 1 (parts 2, 3: 256x256)")
+    ap.add_argument(
+        "--precisions", default="fp32,bf16", help="cospec's TD3Config.precision values to run"
+    )
     ap.add_argument(
         "--side-envs", type=int, default=1, help="cospec's num_envs beside OmniSafe (part 2)"
     )
@@ -288,6 +321,8 @@ def main() -> None:
         device = "cpu"
         where = device_name("cpu")
     devices = ["cpu"] if device_name(device) == device_name("cpu") else ["cpu", device]
+    precisions = [p.strip() for p in args.precisions.split(",") if p.strip()]
+    widths = [int(w) for w in args.widths.split(",") if w.strip()]
     print(
         f"{ENV_ID}: TD3Lag 256x256 with cost critic, batch 256, 1 update/step, "
         f"{args.threads} torch thread(s), {args.steps} steps per run ({args.start} random)",
@@ -295,13 +330,18 @@ def main() -> None:
     )
 
     print("1. ms per update, critics as separate MLPs vs one batched ensemble", flush=True)
-    for dev in devices:
-        ms = run_updates(dev, args.threads, args.updates)
-        print(
-            f"  {dev:7s} separate {ms['off']:6.2f} ms   ensemble {ms['on']:6.2f} ms   "
-            f"ratio {ms['off'] / ms['on']:.2f}x   [{device_name(dev)}]",
-            flush=True,
-        )
+    for dev, width in ((d, w) for d in devices for w in widths):
+        ms = run_updates(dev, args.threads, args.updates, precisions, width)
+        for prec in precisions:
+            off, on = ms[f"{prec} off"], ms[f"{prec} on"]
+            vs = "" if prec == "fp32" or "fp32 off" not in ms else (
+                f"   vs fp32 {ms['fp32 off'] / min(off, on):.2f}x"
+            )  # fmt: skip
+            print(
+                f"  {dev:7s} {width}x{width} {prec}  separate {off:6.2f} ms   ensemble {on:6.2f} ms   "
+                f"ratio {off / on:.2f}x{vs}   [{device_name(dev)}{bf16_note(dev, prec)}]",
+                flush=True,
+            )
 
     omni_py = args.omnisafe_python
     if args.install_omnisafe:
@@ -310,50 +350,52 @@ def main() -> None:
     have_omni = omnisafe_ok(omni_py)
     mode = "one after the other" if args.sequential else "side by side"
     envs = "one env each" if args.side_envs == 1 else f"cospec {args.side_envs} envs, OmniSafe 1"
-    print(f"2. cospec and OmniSafe 0.5.0 on the CPU, {envs}, {mode}", flush=True)
-    jobs = {
-        "cospec TD3Lag": lambda: run_cospec(
-            args.steps, args.start, args.epoch, args.threads, "cpu", args.side_envs
-        ),
-    }
-    if have_omni:
-        jobs["OmniSafe 0.5.0 TD3Lag"] = lambda: run_omnisafe(
-            omni_py, args.steps, args.start, args.epoch, args.threads, "cpu"
-        )
-    else:
+    print(f"2. cospec and OmniSafe 0.5.0 (float32) on the CPU, {envs}, {mode}", flush=True)
+    if not have_omni:
         print(f"  OmniSafe: not installed at {omni_py} (--install-omnisafe creates it)")
-    if args.sequential or len(jobs) == 1:
-        results = {name: fn() for name, fn in jobs.items()}
-    else:
-        from concurrent.futures import ThreadPoolExecutor
+    for prec in precisions:
+        jobs = {
+            f"cospec TD3Lag {prec}": lambda prec=prec: run_cospec(
+                args.steps, args.start, args.epoch, args.threads, "cpu", args.side_envs, prec
+            ),
+        }
+        if have_omni:
+            jobs["OmniSafe 0.5.0 TD3Lag"] = lambda: run_omnisafe(
+                omni_py, args.steps, args.start, args.epoch, args.threads, "cpu"
+            )
+        if args.sequential or len(jobs) == 1:
+            results = {name: fn() for name, fn in jobs.items()}
+        else:
+            from concurrent.futures import ThreadPoolExecutor
 
-        with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
-            futures = {name: pool.submit(fn) for name, fn in jobs.items()}
-            results = {name: f.result() for name, f in futures.items()}
-    omni = results.get("OmniSafe 0.5.0 TD3Lag", {}).get("steps_per_s")
-    cpu = cpu_name()
-    for name, r in results.items():
-        ratio = (
-            ""
-            if name.startswith("OmniSafe") or omni is None
-            else (f"   ratio {r['steps_per_s'] / omni:.2f}x")
-        )
-        print(
-            f"  {name:24s} {r['steps_per_s']:7.1f} steps/s while learning "
-            f"(wall {r['wall_s']:.0f} s){ratio}   [{cpu}]",
-            flush=True,
-        )
+            with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
+                futures = {name: pool.submit(fn) for name, fn in jobs.items()}
+                results = {name: f.result() for name, f in futures.items()}
+        omni = results.get("OmniSafe 0.5.0 TD3Lag", {}).get("steps_per_s")
+        cpu = cpu_name()
+        for name, r in results.items():
+            ratio = (
+                ""
+                if name.startswith("OmniSafe") or omni is None
+                else (f"   ratio {r['steps_per_s'] / omni:.2f}x")
+            )
+            print(
+                f"  {name:24s} {r['steps_per_s']:7.1f} steps/s while learning "
+                f"(wall {r['wall_s']:.0f} s){ratio}   [{cpu}]",
+                flush=True,
+            )
 
     print(f"3. cospec alone on {device} with num_envs N", flush=True)
     for dev in [device]:
         for n in (int(x) for x in args.envs.split(",") if x.strip()):
-            r = run_cospec(args.steps, args.start, args.epoch, args.threads, dev, n)  # alone
-            print(
-                f"  {dev:7s} N={n}  {r['steps_per_s']:7.1f} steps/s while learning "
-                f"(wall {r['wall_s']:.0f} s, ensemble critics {'on' if r['fused'] else 'off'})"
-                f"   [{device_name(dev)}]",
-                flush=True,
-            )
+            for prec in precisions:
+                r = run_cospec(args.steps, args.start, args.epoch, args.threads, dev, n, prec)
+                print(
+                    f"  {dev:7s} N={n} {prec}  {r['steps_per_s']:7.1f} steps/s while learning "
+                    f"(wall {r['wall_s']:.0f} s, ensemble critics {'on' if r['fused'] else 'off'})"
+                    f"   [{device_name(dev)}]",
+                    flush=True,
+                )
     print(f"total {time.perf_counter() - t_start:.0f} s")
 
 

@@ -196,9 +196,11 @@ def _assert_same_agent(a: Agent, b: Agent) -> None:
     assert all(e["actions"] for e in ea)
 
 
-def test_train_n_equals_two_halves_with_save_and_load(tmp_path):
+@pytest.mark.filterwarnings("ignore:precision bf16")  # a CPU without native bfloat16 is slow
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_train_n_equals_two_halves_with_save_and_load(tmp_path, precision):
     f = formula("G(not(v > 0.2))")
-    cfg = tiny(cost_limit=1.0)
+    cfg = tiny(cost_limit=1.0, precision=precision)
     whole = train(Cheetah(max_steps=130), f, 400, cfg, seed=3, progress=False)
     half = train(Cheetah(max_steps=130), f, 200, cfg, seed=3, progress=False)
     half.save(tmp_path / "agent.pt")
@@ -660,6 +662,36 @@ def test_fused_critics_update_matches_the_plain_one_on_the_same_batch(cautious):
     back = Agent.from_state_dict(sf | {"config": plain.config.to_dict()})
     assert not back.fused
     assert back.update() == pytest.approx(fused.update(), rel=1e-4)
+
+
+@pytest.mark.filterwarnings("ignore:precision bf16")  # a CPU without native bfloat16 is slow
+@pytest.mark.parametrize("fused", ["off", "on"])
+def test_bf16_updates_run_the_hidden_layers_in_bfloat16_and_stay_near_fp32(fused):
+    full, half = _filled_pair()
+    full.apply_config(full.config.replace(fused_critics=fused))
+    half.apply_config(half.config.replace(fused_critics=fused, precision="bf16"))
+    b = _next_batch(half)
+    with half._autocast():  # the update's forward passes: hidden layers bf16, outputs float32
+        q = half.critics(b["obs"], b["act"])
+        assert all(v.dtype == torch.float32 for v in q)
+        assert half.actor(b["obs"]).dtype == torch.float32
+        if fused == "off":  # the input layer float32, the hidden one bfloat16
+            net, x = half.critics.members[0].net, torch.cat([b["obs"], b["act"]], dim=1)
+            assert net[:2](x).dtype == torch.float32 and net[:-1](x).dtype == torch.bfloat16
+    with full._autocast():
+        assert full.critics.some(b["obs"], b["act"], (0,))[0].dtype == torch.float32
+    lf, lh = full.update(), half.update()  # the same draws from the same weights
+    assert lf.keys() == lh.keys() == UPDATE_KEYS
+    assert lh["critic_loss"] != lf["critic_loss"]  # other arithmetic ...
+    for k in lf:  # ... near the same numbers
+        assert lh[k] == pytest.approx(lf[k], rel=0.05, abs=1e-3), k
+    sf, sh = full.state_dict(), half.state_dict()
+    for name in sf["nets"]:
+        for k, t in sf["nets"][name].items():
+            assert sh["nets"][name][k].dtype == t.dtype  # the weights stay float32
+            torch.testing.assert_close(sh["nets"][name][k], t, rtol=0.0, atol=5e-3)
+    with pytest.raises(ConfigError, match="precision"):
+        TD3Config(precision="fp16")
 
 
 @pytest.mark.parametrize("floor", [False, True])

@@ -14,6 +14,7 @@ COST_SHAPES = ("indicator", "hinge", "depth")
 MULTIPLIERS = ("lagrange", "pid")
 SHIELDS = ("cost_critic", "signal_model")
 ACTIVATIONS = ("relu", "tanh", "elu")
+PRECISIONS = ("fp32", "bf16")  # arithmetic of the updates (TD3Config.precision)
 
 
 @dataclass
@@ -70,6 +71,11 @@ class TD3Config:
     torch_threads: int = 0  # torch intra-op threads; 0: min(2, number of CPUs)
     max_grad_norm: float | None = None  # clip gradient norms of all networks; None: no clipping
     device: str = "auto"  # torch device of the networks: auto (GPU if visible) | cpu | cuda[:i]
+    precision: str = "fp32"  # arithmetic of the gradient updates: fp32 | bf16 (the matmuls
+    #   between hidden layers in bfloat16 under torch.autocast, forward and backward; weights,
+    #   optimiser state, input and output layers, targets and losses stay float32; acting is
+    #   always float32). bf16 is faster only where the hardware multiplies bfloat16 natively
+    #   (AVX512_BF16 or AMX CPUs, GPUs from Ampere on), and only at widths of ~256 (docs/rl.md)
     num_envs: int = 1  # envs stepped together in one process, one batched actor call per step
     action_repeat: int = 1  # env steps each action is held for: one transition (rewards and
     #   costs of its steps summed), one actor call; the step counts of this config stay env steps
@@ -125,6 +131,8 @@ class TD3Config:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
         if not self.updates_per_step > 0:
             raise ConfigError(f"updates_per_step must be > 0, got {self.updates_per_step}")
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
         if self.fused_critics not in ("auto", "on", "off"):
             raise ConfigError(f"fused_critics must be auto, on or off, got {self.fused_critics!r}")
         if not self.hidden_sizes or any(h <= 0 for h in self.hidden_sizes):

@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from cospec.rl.networks import Critic
+from cospec.rl.networks import Critic, full_precision
 
 _ACT = {"relu": F.relu, "tanh": torch.tanh, "elu": F.elu}
 
@@ -88,7 +88,11 @@ class EnsembleCritics(nn.Module):
         act_fn = _ACT[self.activation]
         last = len(self.weights) - 1
         for j, (w, b) in enumerate(zip(self.weights, self.biases)):
-            x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
+            if j in (0, last):  # float32 under autocast, as the plain critics' FullLinear layers
+                with full_precision(x):
+                    x = torch.baddbmm(b.unsqueeze(1), x.float(), w.transpose(1, 2))
+            else:
+                x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
             if j < last:
                 x = act_fn(x)
         return x.squeeze(-1)

@@ -36,3 +36,16 @@ def resolve_device(spec: str) -> Any:
                 + ("" if n else " (use device cpu or auto)")
             )
     return device
+
+
+def native_bf16(device: Any) -> bool:
+    """True when `device` (a torch.device) multiplies bfloat16 natively: a CPU with AVX512_BF16
+    or AMX, or a CUDA GPU that torch says supports bfloat16 (Ampere and later)."""
+    import torch
+
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    if device.type == "cpu":
+        checks = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+        return any(getattr(torch.cpu, name, lambda: False)() for name in checks)
+    return False

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import warnings
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -16,7 +17,7 @@ from cospec.rl.buffer import ReplayBuffer
 from cospec.rl.config import ALGOS, TD3Config
 from cospec.rl.costs import training_costs
 from cospec.rl.critics import make_critics
-from cospec.rl.device import resolve_device
+from cospec.rl.device import native_bf16, resolve_device
 from cospec.rl.multiplier import Multiplier, make_multiplier
 from cospec.rl.networks import Actor, Critic
 from cospec.rl.signal_model import SignalModel, lookahead_margin
@@ -74,6 +75,12 @@ class Agent:
         self._act_scale = (self.act_high - self.act_low) / 2.0
 
         self.device = resolve_device(config.device)
+        if config.precision == "bf16" and not native_bf16(self.device):
+            warnings.warn(
+                f"precision bf16: {self.device} has no native bfloat16 matmul (AVX512_BF16 or "
+                "AMX CPUs, GPUs from Ampere on), so updates will be slower than with fp32",
+                stacklevel=2,
+            )
         torch.manual_seed(self.seed)  # network initialisation only
         cfg = config
         low, high = torch.as_tensor(self.act_low), torch.as_tensor(self.act_high)
@@ -142,6 +149,13 @@ class Agent:
     def lam(self) -> float:
         """Current Lagrange multiplier (0 for plain TD3)."""
         return self.lagrange.value if self.lagrange is not None else 0.0
+
+    def _autocast(self) -> Any:
+        """The autocast context of the updates' forward passes (config.precision): bfloat16 for
+        bf16, off for fp32."""
+        return torch.autocast(
+            self.device.type, dtype=torch.bfloat16, enabled=self.config.precision == "bf16"
+        )
 
     @property
     def fused(self) -> bool:
@@ -317,7 +331,8 @@ class Agent:
         not_done = 1.0 - b["done"]
         scale = self.actor.scale
         lagrangian = self.lagrange is not None
-        with torch.no_grad():
+        amp = self._autocast  # the forward passes under it, the backward passes after it
+        with torch.no_grad(), amp():
             noise = (noise * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip) * scale
             low, high = self.actor.centre - scale, self.actor.centre + scale
             next_act = torch.max(torch.min(self.actor_target(next_obs) + noise, high), low)
@@ -328,12 +343,13 @@ class Agent:
                 if cfg.cost_floor:
                     qc_next = qc_next.clamp_min(0.0)
                 yc = b["cost"] + cfg.effective_cost_gamma * not_done * qc_next
-        q = self.critics(obs, act)
-        critic_loss = F.mse_loss(q[0], y) + F.mse_loss(q[1], y)
-        total = critic_loss
-        if lagrangian:  # independent parameters: one backward and one step serve all members
-            cost_loss = sum(F.mse_loss(q[i], yc) for i in range(2, 2 + cfg.cost_critics))
-            total = critic_loss + cost_loss
+        with amp():
+            q = self.critics(obs, act)
+            critic_loss = F.mse_loss(q[0], y) + F.mse_loss(q[1], y)
+            total = critic_loss
+            if lagrangian:  # independent parameters: one backward and one step serve all members
+                cost_loss = sum(F.mse_loss(q[i], yc) for i in range(2, 2 + cfg.cost_critics))
+                total = critic_loss + cost_loss
         self.critic_opt.zero_grad(set_to_none=True)
         total.backward()
         self._clip_critics()
@@ -341,34 +357,36 @@ class Agent:
         losses = [critic_loss] + ([cost_loss] if lagrangian else [])
         model_loss = None
         if model is not None:  # the shield's model of the signals, on the same minibatch
-            model_loss = model.loss(obs, b["taken"], next_obs, b["signal"])
+            with amp():
+                model_loss = model.loss(obs, b["taken"], next_obs, b["signal"])
             self.model_opt.zero_grad(set_to_none=True)
             model_loss.backward()
             self.model_opt.step()
         actor_loss = ratio = None
         self.n_updates += 1
         if self.n_updates % cfg.policy_delay == 0:
-            pre = self.actor.net(obs)
-            pi = self.actor.squash(pre)
-            n_r = 2 if cfg.actor_uses_min_q else 1
-            which = tuple(range(n_r)) + (
-                tuple(range(2, 2 + cfg.cost_critics)) if lagrangian else ()
-            )
-            qs = self.critics.some(obs, pi, which)
-            qr = torch.min(qs[0], qs[1]) if cfg.actor_uses_min_q else qs[0]
-            if lagrangian:
-                lam = self.lam
-                qc = _cautious(qs, n_r)
-                if cfg.cost_grad_balance:  # lambda weighs the two critics' action gradients
-                    gr = torch.autograd.grad(qr.sum(), pi, retain_graph=True)[0]
-                    gc = torch.autograd.grad(qc.sum(), pi, retain_graph=True)[0]
-                    ratio = gc.norm(dim=1).mean() / gr.norm(dim=1).mean().clamp_min(1e-12)
-                    lam = lam / ratio.detach().clamp_min(1e-12)  # a tensor: no device sync
-                actor_loss = ((-qr + lam * qc) / (1.0 + lam)).mean()
-            else:
-                actor_loss = -qr.mean()
-            if cfg.actor_preact_l2 > 0:  # keeps the actor off tanh's flat tails
-                actor_loss = actor_loss + cfg.actor_preact_l2 * pre.square().mean()
+            with amp():
+                pre = self.actor.net(obs)
+                pi = self.actor.squash(pre)
+                n_r = 2 if cfg.actor_uses_min_q else 1
+                which = tuple(range(n_r)) + (
+                    tuple(range(2, 2 + cfg.cost_critics)) if lagrangian else ()
+                )
+                qs = self.critics.some(obs, pi, which)
+                qr = torch.min(qs[0], qs[1]) if cfg.actor_uses_min_q else qs[0]
+                if lagrangian:
+                    lam = self.lam
+                    qc = _cautious(qs, n_r)
+                    if cfg.cost_grad_balance:  # lambda weighs the two critics' action gradients
+                        gr = torch.autograd.grad(qr.sum(), pi, retain_graph=True)[0]
+                        gc = torch.autograd.grad(qc.sum(), pi, retain_graph=True)[0]
+                        ratio = gc.norm(dim=1).mean() / gr.norm(dim=1).mean().clamp_min(1e-12)
+                        lam = lam / ratio.detach().clamp_min(1e-12)  # a tensor: no device sync
+                    actor_loss = ((-qr + lam * qc) / (1.0 + lam)).mean()
+                else:
+                    actor_loss = -qr.mean()
+                if cfg.actor_preact_l2 > 0:  # keeps the actor off tanh's flat tails
+                    actor_loss = actor_loss + cfg.actor_preact_l2 * pre.square().mean()
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward(inputs=list(self.actor.parameters()))
             if cfg.max_grad_norm is not None:
