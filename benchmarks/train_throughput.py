@@ -125,6 +125,9 @@ def run_omnisafe(
             ],
             capture_output=True,
             text=True,
+            # importing cospec.rl here (bf16_note) sets MUJOCO_GL=egl, with which OmniSafe's
+            # torch._dynamo import dies without a word (as in learning_check.py)
+            env={k: v for k, v in os.environ.items() if k != "MUJOCO_GL"},
         )
     if res.returncode != 0:
         raise RuntimeError(

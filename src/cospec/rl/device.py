@@ -44,7 +44,10 @@ def native_bf16(device: Any) -> bool:
     import torch
 
     if device.type == "cuda":
-        return bool(torch.cuda.is_bf16_supported())
+        try:  # torch >= 2.3 counts emulation as support unless told not to
+            return bool(torch.cuda.is_bf16_supported(including_emulation=False))
+        except TypeError:  # pragma: no cover - older torch
+            return bool(torch.cuda.is_bf16_supported())
     if device.type == "cpu":
         checks = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
         return any(getattr(torch.cpu, name, lambda: False)() for name in checks)
