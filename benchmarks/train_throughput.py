@@ -279,15 +279,11 @@ def device_name(device: str) -> str:
 
 def bf16_note(device: str, precision: str) -> str:
     """', no native bfloat16' where `precision` is bf16 and `device` multiplies it emulated."""
-    import torch
-
-    from cospec.rl.device import native_bf16
+    from cospec.rl.device import native_bf16, resolve_device
 
     if precision != "bf16":
         return ""
-    dev = torch.device("cuda" if device == "auto" and torch.cuda.is_available() else
-                       ("cpu" if device == "auto" else device))  # fmt: skip
-    return "" if native_bf16(dev) else ", no native bfloat16"
+    return "" if native_bf16(resolve_device(device)) else ", no native bfloat16"
 
 
 def main() -> None:
