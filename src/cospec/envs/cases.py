@@ -57,7 +57,22 @@ _GOAL_MAX_RADIUS = 0.58
 # lambda_lr only matters with multiplier lagrange (2e-2 on half cheetah, 2e-3 elsewhere: measured
 # in docs/rl.md)
 # pid_integral_clip = cost_limit: the integral falls at zero cost as fast as it rises.
-_HC_COST = {"cost_margin": 0.3, "cost_limit": 5.0, "pid_integral_clip": 5.0, "lambda_lr": 2e-2}
+_HC_COST = {
+    "cost_margin": 0.3,
+    "cost_limit": 5.0,
+    "pid_integral_clip": 5.0,
+    "lambda_lr": 2e-2,
+    # the values its measured figures were trained with, where cospec.rl.derive now derives
+    # others (lambda in the reward's own units, one cost critic, no warm-up)
+    "pid_kp": 0.1,
+    "pid_ki": 1e-4,
+    "lambda_max": 50.0,
+    "reward_normalise": False,
+    "cost_critics": 1,
+    "cost_floor": False,
+    "lambda_warmup_steps": 0,
+    "observe_signals": False,
+}
 _CIRCLE_COST = {
     "cost_margin": 0.1,  # metres
     "cost_limit": 2.5,  # steps of 500
@@ -83,6 +98,8 @@ _CIRCLE_COST = {
     # true-band TD3Lag's checks safe 9 of 9 after the warm-up (docs/rl.md)
     "cost_critics": 2,
     "cost_floor": True,
+    # its lambda is in the reward's own units (the gains above were measured so)
+    "reward_normalise": False,
 }
 _GOAL_COST = {
     "cost_margin": 0.1,  # metres
@@ -109,6 +126,7 @@ _GOAL_COST = {
     "shield_by": "signal_model",
     "shield_margin": 0.1,
     "shield_lookahead": 2,
+    "reward_normalise": False,
 }
 
 

@@ -204,6 +204,8 @@ class Collector:
             "steps_per_s": round(rate, 2),
             "wall_s": round(wall, 2),
         }
+        if agent.config.reward_normalise:  # what lambda's unit of reward is worth now
+            row["reward_scale"] = round(agent.reward_scale, 6)
         st = self.epoch_stats
         for key, total in st["loss_sum"].items():
             row[key] = round(total / max(st["loss_n"][key], 1), 6)

@@ -53,6 +53,10 @@ class TD3Config:
     #   (TD3's clipped double Q turned towards caution: the actor minimises Q_c, so a single
     #   critic's errors are chased downwards and compound through the bootstrap)
     cost_floor: bool = False  # clip the cost critics' target at 0 from below (costs are >= 0)
+    reward_normalise: bool = False  # the actor loss divides Q_r by the agent's reward_scale
+    #   (mean |reward| per transition of the recent episodes): lambda then weighs one step of
+    #   training cost against one typical step of reward, so that its gains and cap need not
+    #   follow the reward's units (cospec.rl.derive)
     multiplier: str = "lagrange"  # lambda by: lagrange (gradient steps, paper) | pid (Stooke 2020)
     lambda_init: float = 0.001  # initial Lagrange multiplier
     lambda_lr: float = 5e-7  # learning rate of the multiplier's optimiser (lagrange)
@@ -220,7 +224,7 @@ class TD3Config:
                 f"pid_integral_clip must be > 0 or None, got {self.pid_integral_clip}"
             )
         for name in ("observe_signals", "actor_uses_min_q", "cost_floor", "cost_grad_balance",
-                     "shield_training"):  # fmt: skip
+                     "shield_training", "reward_normalise"):  # fmt: skip
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.lambda_max is not None and self.lambda_max < self.lambda_init:
@@ -377,8 +381,21 @@ def preset(name: str, case: Any = None) -> TD3Config:
         raise ConfigError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
     case = _as_case(case)
     cfg = PRESETS[name](case)
-    overrides = case.preset_settings(name, "rl") if case is not None else {}
+    if case is None:
+        return cfg
+    overrides = case.preset_settings(name, "rl")
+    derived = derived_settings(case, name)
     try:
-        return cfg.replace(**overrides)
+        return cfg.replace(**{d.name: d.value for d in derived}, **overrides)
     except ConfigError as exc:
         raise ConfigError(f"case {case.name!r}: presets.{name}.rl: {exc}") from None
+
+
+def derived_settings(case: Any, name: str) -> list[Any]:
+    """The settings :func:`preset` derives for ``case`` under preset ``name``
+    (cospec.rl.derive; the case's own values for the preset are left out)."""
+    from cospec.rl.derive import derive
+
+    case = _as_case(case)
+    first = case.preset_settings(name, "rl").get("total_steps") or PRESETS[name](case).total_steps
+    return derive(case, name, int(first))

@@ -20,6 +20,7 @@ COLUMNS = (
     "env_cost",
     "lambda",
     "jc",
+    "reward_scale",
     "critic_loss",
     "cost_critic_loss",
     "actor_loss",

@@ -133,6 +133,8 @@ class Agent:
         self.formula = None
         self.recent_episodes: deque[tuple[int, int, int]] = deque(maxlen=cfg.cost_window)
         self.recent_costs: deque[float] = deque(maxlen=cfg.cost_window)
+        # mean |reward| per transition of each recent finished episode (config.reward_normalise)
+        self.recent_reward_scales: deque[float] = deque(maxlen=cfg.cost_window)
         # what the collector that last trained this agent saved of itself (live episodes, epoch
         # statistics; see cospec.rl.collector): kept and checkpointed here, never read here
         self.collector_state: dict[str, Any] | None = None
@@ -204,6 +206,19 @@ class Agent:
         self.n_episodes += 1
         self.recent_episodes.append((int(start), int(length), int(stride)))
         self.recent_costs.append(float(cost))
+        slots = self.buffer.slots(start, length, stride)
+        if slots is not None and len(slots):
+            self.recent_reward_scales.append(float(np.abs(self.buffer.rew[slots]).mean()))
+
+    @property
+    def reward_scale(self) -> float:
+        """What one transition's reward is worth, typically: the mean |reward| per transition of
+        the recent finished episodes (1 before the first). With config.reward_normalise the actor
+        loss divides Q_r by it, so that lambda weighs one step of training cost against this
+        much reward, whatever the reward's units."""
+        if not self.recent_reward_scales:
+            return 1.0
+        return max(float(np.mean(self.recent_reward_scales)), 1e-6)
 
     def costs(self, signals: np.ndarray) -> np.ndarray:
         """Training costs of states ``(..., n_signals)`` under the agent's formula and cost shape."""
@@ -382,6 +397,8 @@ class Agent:
                         gc = torch.autograd.grad(qc.sum(), pi, retain_graph=True)[0]
                         ratio = gc.norm(dim=1).mean() / gr.norm(dim=1).mean().clamp_min(1e-12)
                         lam = lam / ratio.detach().clamp_min(1e-12)  # a tensor: no device sync
+                    if cfg.reward_normalise:  # lambda in units of the typical step's reward
+                        qr = qr / self.reward_scale
                     actor_loss = ((-qr + lam * qc) / (1.0 + lam)).mean()
                 else:
                     actor_loss = -qr.mean()
@@ -472,6 +489,7 @@ class Agent:
         if config.cost_window != self.config.cost_window:
             self.recent_episodes = deque(self.recent_episodes, maxlen=config.cost_window)
             self.recent_costs = deque(self.recent_costs, maxlen=config.cost_window)
+            self.recent_reward_scales = deque(self.recent_reward_scales, maxlen=config.cost_window)
         shape = ("cost_shape", "cost_margin", "cost_cap")
         reshaped = any(getattr(config, f) != getattr(self.config, f) for f in shape)
         moved = any(getattr(config, f) != getattr(self.config, f) for f in _PLACEMENT)
@@ -544,6 +562,7 @@ class Agent:
             },
             "recent_episodes": list(self.recent_episodes),
             "recent_costs": list(self.recent_costs),
+            "recent_reward_scales": list(self.recent_reward_scales),
             "collector": copy.deepcopy(self.collector_state),
             "rng": {
                 "numpy": self.rng.bit_generator.state,
@@ -595,6 +614,7 @@ class Agent:
         window = agent.config.cost_window
         agent.recent_episodes = deque((tuple(e) for e in state["recent_episodes"]), maxlen=window)
         agent.recent_costs = deque(state["recent_costs"], maxlen=window)
+        agent.recent_reward_scales = deque(state.get("recent_reward_scales", []), maxlen=window)
         agent.collector_state = copy.deepcopy(state["collector"])
         if state["buffer"] is not None:
             agent.buffer.load_state_dict(state["buffer"])
