@@ -12,12 +12,23 @@ from cospec.loop.choice import POLICY_RULES
 from cospec.loop.queries import QUERY_CRITERIA, QUERY_RULES, STOP_RULES, format_alpha
 from cospec.mining.problem import TIEBREAKS
 
-LABELERS = ("oracle", "terminal", "folder", "web")
+LABELERS = ("oracle", "noisy", "terminal", "folder", "web")
 
 
 def add_labeler_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--labeler", choices=LABELERS, default=None,
-                   help="who labels the rollouts (default: oracle, the true STL)")  # fmt: skip
+                   help="who labels the rollouts (default: oracle, the true STL; noisy: the "
+                   "oracle answering wrong with probability --label-noise)")  # fmt: skip
+    p.add_argument(
+        "--label-noise",
+        type=float,
+        default=None,
+        metavar="P",
+        help="noisy labeller: the probability of a wrong answer (default 0.1)",
+    )
+    p.add_argument("--label-noise-mode", choices=("uniform", "boundary"), default=None,
+                   help="noisy labeller: mistakes everywhere alike, or concentrated near the "
+                   "true boundary")  # fmt: skip
     p.add_argument("--host", default=None, help="web labeler: address to listen on")
     p.add_argument("--port", type=int, default=None, help="web labeler: port")
     p.add_argument("--token", default=None, help="web labeler: access token (beyond loopback)")
@@ -99,6 +110,18 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="the paper's loop: --queries all --stop-rule paper, no gradient "
                    "polish, the first of equally good fits, every fit from scratch, the last "
                    "iteration's policy")  # fmt: skip
+    t = p.add_argument_group("tuning the lower level (docs/rl.md)")
+    t.add_argument("--tune", type=int, default=None, metavar="N", dest="tune_trials",
+                   help="before the first training, try N settings of the multiplier's cap, "
+                   "the margin and the warm-up with Ray Tune (ASHA), scored by safe return "
+                   "under the first fit; the run keeps the best (tuned.json)")  # fmt: skip
+    t.add_argument(
+        "--tune-steps",
+        type=int,
+        default=None,
+        metavar="N",
+        help="env steps of each tuning trial (default: the first training's)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_device_option(p)
 
@@ -161,7 +184,7 @@ def baseline_workers(args: argparse.Namespace) -> int:
 _PASSED_AS_IS = (
     "labeler", "baselines", "baseline_steps", "warm_start", "max_iterations", "first_steps",
     "later_steps", "rollouts", "eval_episodes", "checkpoint_every", "initial_traces",
-    "animate_every",
+    "animate_every", "tune_trials", "tune_steps",
 )  # fmt: skip
 
 
@@ -190,6 +213,14 @@ def settings_from_args(args: argparse.Namespace, case_ref: str, seed: int):
     if overrides:
         settings.rl_overrides = {**settings.rl_overrides, **overrides}
         settings.rl_config()  # a bad value fails here, naming the field
+    noise = {
+        "p": getattr(args, "label_noise", None),
+        "mode": getattr(args, "label_noise_mode", None),
+    }
+    noise = {k: v for k, v in noise.items() if v is not None}
+    if noise and settings.labeler != "noisy":
+        raise ConfigError("--label-noise and --label-noise-mode need --labeler noisy")
+    settings.labeler_options = noise
     return settings
 
 
@@ -255,7 +286,8 @@ _FIXED_ON_RESUME = {
     "pool_factor": "--pool-factor", "pool_steer": "--pool-steer",
     "version_members": "--version-members", "query_prefixes": "--query-prefixes",
     "stop_rule": "--stop-rule",
-    "stop_width": "--stop-width", "fit_tiebreak": "--tiebreak",
+    "stop_width": "--stop-width", "fit_tiebreak": "--tiebreak", "tune_trials": "--tune",
+    "tune_steps": "--tune-steps",
 }  # fmt: skip
 
 
@@ -354,4 +386,6 @@ def print_result(summary: dict, out: Path) -> None:
         print(f"  {name:<24} return {m['episode_return']:9.1f}  cost {cost:>7}  safe {sf:>4}")
     if summary.get("note"):
         print(f"note: {summary['note']}")
+    for w in summary.get("warnings") or []:
+        print(f"warning: iter {w['iteration']}: {w['message']}; try: {w['advice']}")
     print(f"results: {out / 'summary.json'}, report: {out / 'report'}")

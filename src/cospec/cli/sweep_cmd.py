@@ -9,7 +9,7 @@ from cospec.cli.run_cmd import add_run_options
 from cospec.errors import ConfigError
 
 # Labellers that need this terminal or one page per run cannot serve runs spread over workers.
-SWEEP_LABELERS = ("oracle", "folder")
+SWEEP_LABELERS = ("oracle", "noisy", "folder")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

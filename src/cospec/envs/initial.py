@@ -100,11 +100,12 @@ def initial_traces(
     seed: int = 0,
     max_episodes: int = 200,
     progress: bool = False,
+    allow_short: bool = False,
 ) -> TraceSet:
     """``n_safe`` safe then ``n_unsafe`` unsafe traces of simple policies, labelled by the oracle.
 
     Raises :class:`InitialTracesError` when ``max_episodes`` episodes do not give enough of
-    one kind. Deterministic for a given seed.
+    one kind (``allow_short``: returns what they gave instead). Deterministic for a given seed.
     """
     from cospec.envs.make import make
     from cospec.envs.oracle import oracle_labels
@@ -148,7 +149,7 @@ def initial_traces(
         env.close()
         if bar is not None:
             bar.close()
-    if len(kept[True]) < n_safe or len(kept[False]) < n_unsafe:
+    if (len(kept[True]) < n_safe or len(kept[False]) < n_unsafe) and not allow_short:
         steps = episode * case.episode_length
         raise InitialTracesError(
             f"initial_traces(case {case.name!r}): found {len(kept[True])}/{n_safe} safe and "

@@ -16,6 +16,7 @@ import numpy as np
 
 from cospec.errors import ConfigError
 from cospec.loop.choice import choose_policy, judge_iterations
+from cospec.loop.health import diagnose
 from cospec.loop.queries import (
     format_alpha,
     own_mask,
@@ -73,7 +74,8 @@ class Run:
         self.case = get_case(settings.case)
         self.template = self.case.template_formula()
         self.true_formula = self.case.true_formula() if self.case.has_truth else None
-        self.rl_config = settings.rl_config()
+        self.derived = self._derived()
+        self.rl_config = settings.rl_config(self._chosen_settings())
         self.progress = progress
         self.log = log
         self._labeler = labeler
@@ -83,17 +85,56 @@ class Run:
 
     # ------------------------------------------------------------------ setup
 
+    def _chosen_settings(self) -> dict[str, Any]:
+        """The TD3Config fields the run directory fixes: the derived ones, then the tuned."""
+        chosen = {d["name"]: d["value"] for d in self.derived}
+        if self.rd.tuned.exists():
+            chosen.update(read_json(self.rd.tuned)["settings"])
+        return chosen
+
+    def tune(self, address: str | None = None) -> None:
+        """With ``settings.tune_trials``: search the lower level's settings under the first fit
+        (cospec.sweep.tune) once, before any training; the choice goes to ``tuned.json``."""
+        s = self.settings
+        if not s.tune_trials or self.rd.tuned.exists():
+            return
+        from cospec.sweep.tune import tune_lower_level
+
+        fit = self.fit(1, self.initial_data())
+        self.log(
+            f"tune: {s.tune_trials} trials of up to {s.tune_steps or s.first_steps:,} env steps "
+            f"under {fit.formula.to_text(digits=4)} (Ray Tune, ASHA)"
+        )
+        result = tune_lower_level(self, fit.formula, s.tune_trials, s.tune_steps,
+                                  address=address, log=self.log)  # fmt: skip
+        write_json(self.rd.tuned, result)
+        self.rl_config = s.rl_config(self._chosen_settings())
+
+    def _derived(self) -> list[dict[str, Any]]:
+        """The training settings derived from the case (cospec.rl.derive): those the run
+        directory recorded when the run began, else what the rules derive now."""
+        if self.rd.derived.exists():
+            return list(read_json(self.rd.derived)["settings"])
+        from cospec.rl.config import derived_settings
+
+        return [d.to_dict() for d in derived_settings(self.case, self.settings.preset)]
+
     @property
     def labeler(self):
         if self._labeler is None:
             from cospec.labeling import make_labeler
 
             name = self.settings.labeler
-            options = {"formula": self.true_formula} if name == "oracle" else {}
-            if name == "oracle" and self.true_formula is None:
-                raise ConfigError(
-                    f"labeler 'oracle' needs a true formula, and case {self.case.name!r} has none"
-                )
+            options = dict(self.settings.labeler_options)
+            if name in ("oracle", "noisy"):
+                if self.true_formula is None:
+                    raise ConfigError(
+                        f"labeler {name!r} needs a true formula, and case {self.case.name!r} "
+                        "has none"
+                    )
+                options["formula"] = self.true_formula
+            if name == "noisy":
+                options.setdefault("seed", self.settings.seed)
             self._labeler = make_labeler(name, **options)
         return self._labeler
 
@@ -109,6 +150,13 @@ class Run:
             )
         root.mkdir(parents=True, exist_ok=True)
         write_json(self.rd.settings, self.settings.to_dict())
+        write_json(self.rd.derived, {"preset": self.settings.preset, "settings": self.derived})
+        if self.derived:
+            from cospec.rl.derive import Derived
+
+            self.log(f"settings derived from the case ({self.rd.derived.name}):")
+            for d in self.derived:
+                self.log("  " + Derived(**d).line())
 
     def initial_data(self) -> TraceSet:
         """The run's initial labelled traces: the saved copy, else read or made (and saved)."""
@@ -135,10 +183,39 @@ class Run:
                 f"making the initial data: {s.n_initial_safe} safe + {s.n_initial_unsafe} unsafe "
                 f"traces of {self.case.name} (labelled by the oracle)"
             )
-            data = initial_traces(
-                self.case, n_safe=s.n_initial_safe, n_unsafe=s.n_initial_unsafe, seed=s.seed
+            data = initial_traces(self.case, n_safe=s.n_initial_safe, n_unsafe=s.n_initial_unsafe,
+                                  seed=s.seed, allow_short=True)  # fmt: skip
+            need_safe, need_unsafe = (
+                s.n_initial_safe - data.n_safe,
+                s.n_initial_unsafe - data.n_unsafe,
             )
+            if need_safe > 0 or need_unsafe > 0:
+                data = self._top_up_initial_data(data, need_safe, need_unsafe)
         data.save(path)
+        return data
+
+    def _top_up_initial_data(self, data: TraceSet, need_safe: int, need_unsafe: int) -> TraceSet:
+        """Simple policies gave too few of one kind: the rest from a TD3 learner's history
+        (cospec.loop.history), trained for at most the first training's steps."""
+        from cospec.envs.initial import InitialTracesError
+        from cospec.loop.history import learner_traces
+
+        s = self.settings
+        self.log(
+            f"simple policies gave {data.n_safe} safe and {data.n_unsafe} unsafe traces; the "
+            f"rest from the rollouts of a TD3 learner (at most {s.first_steps:,} steps)"
+        )
+        extra, steps = learner_traces(self.case, need_safe, need_unsafe, self.rl_config,
+                                      s.seed, s.first_steps, log=self.log)  # fmt: skip
+        if extra is not None:
+            data = data.append(extra) if len(data) else extra
+        if data.n_safe < s.n_initial_safe or data.n_unsafe < s.n_initial_unsafe:
+            raise InitialTracesError(
+                f"initial data of case {self.case.name!r}: {data.n_safe}/{s.n_initial_safe} safe "
+                f"and {data.n_unsafe}/{s.n_initial_unsafe} unsafe traces from simple policies "
+                f"and {steps:,} steps of a TD3 learner; bring your own labelled traces "
+                "(--initial-traces)"
+            )
         return data
 
     # ------------------------------------------------------------------ one iteration
@@ -561,6 +638,9 @@ class Run:
             write_json(it / "record.json", record)
             records.append(record)
             self.rd.write_iterations_csv(records)
+            for w in diagnose(self.rd, self.rl_config, records):
+                if w["iteration"] == k:
+                    self.log(f"warning: iter {k}: {w['message']}; try: {w['advice']}")
             self.log(
                 f"iter {k}: alpha {_fmt_alpha(alpha)} ({sample.n_safe}/{len(sample)} safe), "
                 f"{record['n_queries']} queries, "
@@ -822,6 +902,7 @@ def run(
 
 def _run(r: Run, settings: LoopSettings, rd: RunDir, log, baseline_workers: int) -> dict[str, Any]:
     r.initial_data()  # bad initial traces fail here, before any baseline starts
+    r.tune()  # asked for: before the baselines too, which train with the same settings
     ahead = r.start_baselines(baseline_workers)
     try:
         return _loop_then_baselines(r, settings, rd, log, baseline_workers, ahead)

@@ -2,6 +2,11 @@
 
     RUN/
       settings.json                 the LoopSettings of the run
+      derived.json                  the training settings derived from the case, with their
+                                    rules and inputs (cospec.rl.derive)
+      tuned.json                    with --tune: the lower level's settings Ray Tune chose,
+                                    and every trial (cospec.sweep.tune)
+      tune/                         Ray Tune's own records of that search
       data/initial.npz (+.json)     the initial labelled traces
       iter_001/
         fit.json                    the upper-level fit (cospec.mining.FitResult)
@@ -44,6 +49,14 @@ class RunDir:
     @property
     def settings(self) -> Path:
         return self.root / "settings.json"
+
+    @property
+    def derived(self) -> Path:
+        return self.root / "derived.json"
+
+    @property
+    def tuned(self) -> Path:
+        return self.root / "tuned.json"
 
     @property
     def initial(self) -> Path:

@@ -26,7 +26,9 @@ class LoopSettings:
     preset: str = "quick"  # rl and loop preset: quick (CPU minutes) | standard (CPU budgets
     # sized to learn each task, <= ~45 min per training; not the goal yet) | paper (its table)
     seed: int = 0  # seed of initial data, fits, training and rollouts
-    labeler: str = "oracle"  # who labels rollouts: oracle | terminal | folder | web
+    labeler: str = "oracle"  # who labels rollouts: oracle | noisy | terminal | folder | web
+    labeler_options: dict[str, Any] = field(default_factory=dict)  # noisy: p, mode, stubborn
+    #   (cospec.labeling.teachers; its seed is the run's)
     max_iterations: int = 8  # stop after this many outer iterations even if alpha < delta
     warm_start: bool = True  # keep networks and relabelled replay buffer across iterations
     baselines: bool = True  # also train baseline 1 (TD3) and baseline 2 (TD3Lag, true STL)
@@ -88,6 +90,10 @@ class LoopSettings:
     #   loop.choice) | last (the paper's)
     eval_episodes: int = 50  # final rollouts per method for return, cost and safe fraction
     animate_every: int = 0  # >0: render every n-th step of each rollout into a GIF for labellers
+    tune_trials: int = 0  # >0: before the first training, Ray Tune (ASHA) tries this many
+    #   settings of the lower level under the first fit and the run keeps the best by safe
+    #   return (cospec.sweep.tune; tuned.json); 0: the derived settings as they are
+    tune_steps: int | None = None  # env steps of each tuning trial (None: first_steps)
     rl_overrides: dict[str, Any] = field(default_factory=dict)  # TD3Config fields to change
 
     def __post_init__(self) -> None:
@@ -103,7 +109,7 @@ class LoopSettings:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
-        for name in ("animate_every", "pool_steer"):
+        for name in ("animate_every", "pool_steer", "tune_trials"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ConfigError(f"{name} must be a non-negative integer, got {value!r}")
@@ -119,6 +125,14 @@ class LoopSettings:
         ):
             raise ConfigError(
                 f"baseline_steps must be a positive integer or None, got {self.baseline_steps!r}"
+            )
+        if self.tune_steps is not None and (
+            isinstance(self.tune_steps, bool)
+            or not isinstance(self.tune_steps, int)
+            or self.tune_steps < 3
+        ):
+            raise ConfigError(
+                f"tune_steps must be an integer >= 3 or null, got {self.tune_steps!r}"
             )
         if not isinstance(self.checkpoint_every, int) or self.checkpoint_every < 1:
             raise ConfigError(
@@ -184,11 +198,20 @@ class LoopSettings:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
-    def rl_config(self) -> Any:
-        """The TD3Config this run trains with: the case's preset with ``rl_overrides``."""
+    def rl_config(self, derived: dict[str, Any] | None = None) -> Any:
+        """The TD3Config this run trains with: the case's preset with ``rl_overrides``.
+
+        ``derived``: the derived settings a run directory recorded when it began
+        (``derived.json``), which replace what today's rules derive, so that a resumed run
+        trains as it began."""
         from cospec.rl import preset
 
         cfg = preset(self.preset, self.case)
+        if derived:
+            try:
+                cfg = cfg.replace(**derived)
+            except ConfigError as exc:
+                raise ConfigError(f"derived.json: {exc}") from None
         if self.rl_overrides:
             try:
                 cfg = dataclasses.replace(cfg, **self.rl_overrides)

@@ -16,6 +16,7 @@ def build_summary(run, records, evals, mcr, stopped, dataset, final_fit, choice)
     specification comes from; ``choice``: which iteration's policy is handed back (``iteration``,
     ``rule``, ``reason``, ``judged``: loop.choice.judge_iterations).
     """
+    from cospec.loop.health import diagnose
     from cospec.mining import parameter_error
 
     s, case = run.settings, run.case
@@ -89,6 +90,8 @@ def build_summary(run, records, evals, mcr, stopped, dataset, final_fit, choice)
         "methods": methods,
         "baseline_unconstrained_safe": baseline1_safe,
         "note": note,
+        "warnings": diagnose(run.rd, run.rl_config, records),
+        "derived_settings": {d["name"]: d["value"] for d in run.derived},
     }
 
 
