@@ -11,6 +11,7 @@ from cospec.labeling.oracle import OracleLabeler
 from cospec.labeling.plots import save_trace_plot, trace_png, write_animation
 from cospec.labeling.protocol import LabelContext, Labeler, LabelingAborted, default_labeller
 from cospec.labeling.store import LabelBatch, LabelLog, reduce_labels
+from cospec.labeling.teachers import NoisyOracleLabeler
 from cospec.labeling.terminal import TerminalLabeler
 
 __all__ = [
@@ -18,6 +19,7 @@ __all__ = [
     "LabelContext",
     "LabelingAborted",
     "OracleLabeler",
+    "NoisyOracleLabeler",
     "TerminalLabeler",
     "FolderLabeler",
     "WebLabeler",

@@ -9,11 +9,14 @@ from cospec.errors import ConfigError
 from cospec.labeling.folder import FolderLabeler
 from cospec.labeling.oracle import OracleLabeler
 from cospec.labeling.protocol import Labeler
+from cospec.labeling.teachers import NoisyOracleLabeler
 from cospec.labeling.terminal import TerminalLabeler
 
 __all__ = ["LABELERS", "make_labeler"]
 
-LABELERS = ("oracle", "terminal", "folder", "web")
+LABELERS = ("oracle", "terminal", "folder", "web", "noisy")
+#: The labellers that answer from the true formula (option formula= is required).
+NEEDS_FORMULA = ("oracle", "noisy")
 
 
 def _class(name: str) -> type:
@@ -21,11 +24,19 @@ def _class(name: str) -> type:
         from cospec.labeling.web import WebLabeler
 
         return WebLabeler
-    return {"oracle": OracleLabeler, "terminal": TerminalLabeler, "folder": FolderLabeler}[name]
+    return {
+        "oracle": OracleLabeler,
+        "noisy": NoisyOracleLabeler,
+        "terminal": TerminalLabeler,
+        "folder": FolderLabeler,
+    }[name]
 
 
 def make_labeler(name: str, **options: Any) -> Labeler:
-    """A labeller by name: "oracle" (needs formula=), "terminal", "folder" or "web".
+    """A labeller by name: "oracle" or "noisy" (both need formula=), "terminal", "folder", "web".
+
+    "noisy" is :class:`~cospec.labeling.teachers.NoisyOracleLabeler`, a simulated teacher that
+    makes mistakes (options p, mode, scale, stubborn, seed).
 
     Options are the labeller's constructor arguments; None values are dropped, so a caller can
     pass its command-line options straight through. ConfigError names a wrong name or option.
@@ -40,8 +51,8 @@ def make_labeler(name: str, **options: Any) -> Labeler:
             raise ConfigError(
                 f"labeler {name!r} has no option {key!r}; it takes {', '.join(accepted) or 'none'}"
             )
-    if name == "oracle" and "formula" not in options:
-        raise ConfigError("labeler 'oracle' needs the true formula (option 'formula')")
+    if name in NEEDS_FORMULA and "formula" not in options:
+        raise ConfigError(f"labeler {name!r} needs the true formula (option 'formula')")
     try:
         return cls(**options)
     except ValueError as exc:
