@@ -175,3 +175,19 @@ def test_a_td3_learner_supplies_the_kind_of_initial_trace_simple_policies_miss(t
     assert all(p["policy"] == "td3_history" and p["agent_steps"] > 0 for p in data.provenance)
     # the labels are the oracle's
     np.testing.assert_array_equal(oracle_labels(case, data), data.labels == 1)
+
+
+def test_a_run_directory_from_before_derived_settings_resumes_without_them(tmp_path):
+    from cospec.loop import LoopSettings
+    from cospec.loop.algorithm import Run
+
+    case = _case(tmp_path)
+    settings = LoopSettings(case=str(case.source), baselines=False)
+    new = Run(settings, tmp_path / "new")
+    assert {d["name"] for d in new.derived} >= {"cost_margin", "cost_limit", "lambda_max"}
+    assert new.rl_config.cost_margin == pytest.approx(0.2)
+    old = tmp_path / "old"
+    old.mkdir()
+    write_json(old / "settings.json", settings.to_dict())  # no derived.json beside it
+    resumed = Run(settings, old)
+    assert resumed.derived == [] and resumed.rl_config.cost_margin == 0.0

@@ -92,6 +92,10 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     q.add_argument("--version-members", type=int, default=None,
                    help="disagreement: version-space members kept on each fit, that queries and "
                    "steered goals are chosen by (default 64; the goal's presets 256)")  # fmt: skip
+    q.add_argument("--version-tolerance", type=_tolerance, default=None, metavar="RATE|auto",
+                   help="version-space members: within this rate of the best fit (default 0), "
+                   "or auto: within as many more misclassified labels as the labeller's "
+                   "mistakes suggest (for a person, or --labeler noisy)")  # fmt: skip
     q.add_argument("--stop-rule", choices=STOP_RULES, default=None,
                    help="spec (default): alpha >= delta and the version space narrower than "
                    "--stop-width, or --label-budget spent; paper: alpha >= delta")  # fmt: skip
@@ -287,7 +291,7 @@ _FIXED_ON_RESUME = {
     "version_members": "--version-members", "query_prefixes": "--query-prefixes",
     "stop_rule": "--stop-rule",
     "stop_width": "--stop-width", "fit_tiebreak": "--tiebreak", "tune_trials": "--tune",
-    "tune_steps": "--tune-steps",
+    "tune_steps": "--tune-steps", "version_tolerance": "--version-tolerance",
 }  # fmt: skip
 
 
@@ -304,6 +308,19 @@ def refuse_fixed_options(args: argparse.Namespace) -> None:
         )
 
 
+def _tolerance(text: str) -> float | str:
+    """--version-tolerance: a rate >= 0 or auto."""
+    if text == "auto":
+        return "auto"
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0 or auto, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0 or auto, got {text!r}")
+    return value
+
+
 def query_overrides(args: argparse.Namespace) -> dict:
     """The query-selection and stop-rule settings the options ask for (None: the default)."""
     out = {
@@ -315,6 +332,7 @@ def query_overrides(args: argparse.Namespace) -> dict:
         "pool_factor": args.pool_factor,
         "pool_steer": args.pool_steer,
         "version_members": args.version_members,
+        "version_tolerance": args.version_tolerance,
         "query_prefixes": args.query_prefixes,
         "stop_rule": args.stop_rule,
         "stop_width": args.stop_width,

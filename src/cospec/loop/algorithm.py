@@ -112,9 +112,12 @@ class Run:
 
     def _derived(self) -> list[dict[str, Any]]:
         """The training settings derived from the case (cospec.rl.derive): those the run
-        directory recorded when the run began, else what the rules derive now."""
+        directory recorded when the run began, none for a run begun before they were derived
+        (it resumes as it began), else what the rules derive now."""
         if self.rd.derived.exists():
             return list(read_json(self.rd.derived)["settings"])
+        if self.rd.settings.exists():
+            return []
         from cospec.rl.config import derived_settings
 
         return [d.to_dict() for d in derived_settings(self.case, self.settings.preset)]
@@ -149,8 +152,10 @@ class Run:
                 "or choose another --out"
             )
         root.mkdir(parents=True, exist_ok=True)
-        write_json(self.rd.settings, self.settings.to_dict())
+        # derived.json first: a run directory with settings.json and without it began before
+        # settings were derived (Run._derived)
         write_json(self.rd.derived, {"preset": self.settings.preset, "settings": self.derived})
+        write_json(self.rd.settings, self.settings.to_dict())
         if self.derived:
             from cospec.rl.derive import Derived
 
@@ -240,7 +245,10 @@ class Run:
             polish=s.fit_polish,
             tiebreak=s.fit_tiebreak,
             version_space=VersionSpaceSettings(
-                tolerance=float(s.version_tolerance), keep=s.version_members
+                tolerance=s.version_tolerance
+                if s.version_tolerance == "auto"
+                else float(s.version_tolerance),
+                keep=s.version_members,
             ),
             starts=self.fit_starts(k),
         )
@@ -532,6 +540,13 @@ class Run:
                 )
             return None
         width = fit.version_space["max_width"] if fit.version_space else float("inf")
+        if s.stop_rule == "spec" and n and safe and width <= s.stop_width and fit.suspects:
+            # labels that every member contradicts: the parameters are not pinned down
+            self.log(
+                f"not stopping: {len(fit.suspects)} label(s) no member of the version space "
+                "agrees with (suspect_labels in summary.json)"
+            )
+            return None
         if s.stop_rule == "spec" and n and safe and width <= s.stop_width:
             # the policy handed back trained under the last iteration's fit: when the fit on
             # every label has moved further than the tolerance, train once more under it

@@ -51,7 +51,10 @@ class LoopSettings:
     # version space (False: every fit from scratch, the paper's; measured in docs/mining.md)
     fit_tiebreak: str = "centre"  # among equally good fits: centre (of the version space) | tight
     # (hug the safe traces) | margin | none (the first found, the paper's); docs/mining.md
-    version_tolerance: float = 0.0  # version space: parameters within this rate of the best
+    version_tolerance: float | str = 0.0  # version space: parameters within this rate of the
+    #   best; "auto": within the rate of as many more misclassified labels as the labels the
+    #   best fit contradicts suggest may be wrong (cospec.mining.auto_tolerance; for a labeller
+    #   who makes mistakes)
     version_members: int = 64  # version space: members kept on each fit, that queries and
     # steered goals are chosen by (more: finer cuts, more queries before no rollout splits them)
     queries: str = "disagreement"  # who is asked: disagreement (version-space queries from a
@@ -174,10 +177,12 @@ class LoopSettings:
             isinstance(reach, bool) or not isinstance(reach, (int, float)) or not reach > 0
         ):
             raise ConfigError(f"pool_steer_reach must be a number > 0 (m) or null, got {reach!r}")
-        for name in ("stop_width", "version_tolerance"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or v < 0:
-                raise ConfigError(f"{name} must be a number >= 0, got {v!r}")
+        v = self.stop_width
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
+            raise ConfigError(f"stop_width must be a number >= 0, got {v!r}")
+        v = self.version_tolerance
+        if v != "auto" and (isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0):
+            raise ConfigError(f"version_tolerance must be a number >= 0 or 'auto', got {v!r}")
         if self.label_budget is not None and (
             not isinstance(self.label_budget, int) or self.label_budget < 1
         ):
@@ -202,11 +207,11 @@ class LoopSettings:
         """The TD3Config this run trains with: the case's preset with ``rl_overrides``.
 
         ``derived``: the derived settings a run directory recorded when it began
-        (``derived.json``), which replace what today's rules derive, so that a resumed run
-        trains as it began."""
+        (``derived.json``; empty for a run begun before settings were derived), which replace
+        what today's rules derive, so that a resumed run trains as it began. None: derive now."""
         from cospec.rl import preset
 
-        cfg = preset(self.preset, self.case)
+        cfg = preset(self.preset, self.case, derive=derived is None)
         if derived:
             try:
                 cfg = cfg.replace(**derived)

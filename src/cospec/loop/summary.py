@@ -90,6 +90,7 @@ def build_summary(run, records, evals, mcr, stopped, dataset, final_fit, choice)
         "methods": methods,
         "baseline_unconstrained_safe": baseline1_safe,
         "note": note,
+        "suspect_labels": _suspects(final_fit, dataset),
         "warnings": diagnose(run.rd, run.rl_config, records),
         "derived_settings": {d["name"]: d["value"] for d in run.derived},
     }
@@ -102,3 +103,19 @@ def _space(fit) -> dict[str, Any] | None:
         return None
     keys = ("width", "max_width", "lo", "hi", "best_rate", "tolerance", "n_members")
     return {key: vs[key] for key in keys}
+
+
+def _suspects(fit, dataset) -> list[dict[str, Any]]:
+    """The labels no member of the final fit's version space agrees with (cospec.mining
+    suspect_labels), each with where the trace came from."""
+    out = []
+    for item in fit.suspects or []:
+        i = int(item["index"])
+        prov = dataset.provenance[i] if i < len(dataset) else {}
+        out.append({
+            **item,
+            "source": prov.get("source"),
+            "iteration": prov.get("iteration"),
+            "labeler": prov.get("labeler"),
+        })  # fmt: skip
+    return out

@@ -9,15 +9,18 @@ from cospec.mining.metrics import headline_error, parameter_error
 from cospec.mining.objective import balanced_mcr
 from cospec.mining.polish import PolishSettings
 from cospec.mining.result import FitResult
-from cospec.mining.version_space import VersionSpace, VersionSpaceSettings
+from cospec.mining.suspects import suspect_labels
+from cospec.mining.version_space import VersionSpace, VersionSpaceSettings, auto_tolerance
 
 __all__ = [
+    "auto_tolerance",
     "balanced_mcr",
     "fit",
     "FitResult",
     "headline_error",
     "parameter_error",
     "PolishSettings",
+    "suspect_labels",
     "VersionSpace",
     "VersionSpaceSettings",
 ]

@@ -15,8 +15,9 @@ from cospec.mining.polish import PolishSettings, run_polish
 from cospec.mining.problem import TIEBREAKS, Problem
 from cospec.mining.result import FitResult
 from cospec.mining.search import METHODS, SEARCHES, distinct_best, parameter_blocks
+from cospec.mining.suspects import suspects_from_range
 from cospec.mining.version_space import VersionSpaceSettings, sample_version_space
-from cospec.traces import TraceSet
+from cospec.traces import UNLABELLED, TraceSet
 
 __all__ = ["fit", "check_bounds", "DEFAULT_BUDGET", "METHODS", "TIEBREAKS"]
 
@@ -115,7 +116,10 @@ def fit(
     rate), "none" searches the plain rate. ``polish``: after the search, descend a smoothed
     rate from its best points (:mod:`.polish`; True for the default settings; off by default,
     as in the paper). ``version_space``: sample the set of parameters within a tolerance of the
-    best rate (:mod:`.version_space`; on by default, False to skip). ``starts``: parameter
+    best rate (:mod:`.version_space`; on by default, False to skip; ``VersionSpaceSettings(
+    tolerance="auto")`` sizes the tolerance to the labels the best fit contradicts); the
+    labels every member contradicts are kept as ``FitResult.suspects`` (:mod:`.suspects`,
+    indices into ``traceset``). ``starts``: parameter
     dicts (an earlier fit, members of its version space) evaluated first, as part of the
     initial design: a warm start, so that a fit to more labels is never worse on them than
     the earlier fit it began from.
@@ -170,7 +174,7 @@ def fit(
         pol = run_polish(problem, starts, polish_s, blocks=blocks, seed=seed)
         phase += pol.phase
         timing.update(pol.timing)
-    space = None
+    space, suspects = None, None
     if vs_s is not None:
         t0 = time.perf_counter()
         # a template of repeated parts (hazards) also walks one part at a time: a random
@@ -205,6 +209,10 @@ def fit(
             phase.append("version-space-centre")
             problem.centre = centre
         space = vs.to_dict()
+        # over every member the walk made, not only the kept ones (tracked on the way)
+        suspects = suspects_from_range(
+            vs.robustness_range, data.labels, index=np.flatnonzero(traceset.labels != UNLABELLED)
+        )
     i = problem.best()  # over search, polish, rescues and the version space's members
     X, y = problem.X, problem.rates
     margin, slack = problem.margins, problem.slacks
@@ -242,4 +250,5 @@ def fit(
         timing={k: float(v) for k, v in timing.items()},
         polished=polish_s is not None,
         version_space=space,
+        suspects=suspects,
     )

@@ -39,6 +39,11 @@ class FitResult:
     timing: dict[str, float] = field(default_factory=dict)  # objective_s, model_s, gp_fits...
     polished: bool = False  # whether the gradient polish ran after the search
     version_space: dict[str, Any] | None = None  # VersionSpace.to_dict(), None if not sampled
+    # labels every member of the version space contradicts, most suspicious first: dicts of
+    # index (into the traces given to fit), label (1 safe, 0 unsafe) and margin (the smallest
+    # contradicting robustness); None where the version space was not sampled (or the fit was
+    # saved before suspects were kept)
+    suspects: list[dict[str, Any]] | None = None
 
     @property
     def space(self) -> Any:

@@ -23,11 +23,19 @@ For a template of interchangeable parts (the goal's hazards) a member is the sam
 its parts in any order; the width and centre are taken after each member's parts are matched
 to the fit's incumbent, so that they describe hazards, not slots.
 
+The tolerance is a number (a rate: 0 keeps the vectors that fit as well as the best) or
+``"auto"``, which sizes it to the labels the best fit contradicts (:func:`auto_tolerance`): a
+labeller who slips can move the best fit off the truth by a label or two near the boundary,
+and the tolerant set then still holds the truth. Every member's robustness on every fitting
+trace is tracked on the way, so the labels that every member contradicts
+(:mod:`cospec.mining.suspects`) come at no extra cost.
+
 Imports numpy (and scipy's assignment, for interchangeable parts).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,16 +43,29 @@ import numpy as np
 
 from cospec.mining.objective import mcr_from_robustness, robustness_matrix
 from cospec.mining.problem import Problem
-from cospec.traces import TraceSet
+from cospec.traces import SAFE, UNSAFE, TraceSet
 
-__all__ = ["VersionSpace", "VersionSpaceSettings", "sample_version_space"]
+__all__ = [
+    "AUTO_CHANCE",
+    "VersionSpace",
+    "VersionSpaceSettings",
+    "auto_tolerance",
+    "sample_version_space",
+]
+
+#: ``tolerance="auto"``: the largest chance, moving away from the best fit, that the wrong
+#: labels passed come to outnumber the right ones by the misclassifications it allows
+#: (:func:`auto_tolerance`).
+AUTO_CHANCE = 0.05
 
 
 @dataclass
 class VersionSpaceSettings:
     """How the version space is built (defaults measured in docs/mining.md)."""
 
-    tolerance: float = 0.0  # members' rate is at most the best rate + this
+    # members' rate is at most the best rate + this; "auto": sized to the labels the best fit
+    # contradicts (auto_tolerance)
+    tolerance: float | str = 0.0
     chains: int = 8  # hit-and-run chains, started from distinct qualifying evaluations
     steps: int = 40  # steps per chain
     max_shrinks: int = 12  # chord shrinkages per step before the chain stays put
@@ -54,8 +75,12 @@ class VersionSpaceSettings:
     def validate(self) -> None:
         from cospec.errors import ConfigError
 
-        if not (isinstance(self.tolerance, (int, float)) and self.tolerance >= 0):
-            raise ConfigError(f"version_space.tolerance must be >= 0, got {self.tolerance!r}")
+        t = self.tolerance
+        if isinstance(t, str):
+            if t != "auto":
+                raise ConfigError(f'version_space.tolerance must be >= 0 or "auto", got {t!r}')
+        elif isinstance(t, bool) or not (isinstance(t, (int, float)) and t >= 0):
+            raise ConfigError(f'version_space.tolerance must be >= 0 or "auto", got {t!r}')
         for name in ("chains", "steps", "max_shrinks", "keep", "rounds"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
@@ -71,10 +96,17 @@ class VersionSpace:
     lo: dict[str, float]  # smallest value of each parameter over all members
     hi: dict[str, float]  # largest value
     best_rate: float
-    tolerance: float
+    tolerance: float  # the tolerance used (a rate), also under "auto"
     n_members: int  # members found (qualifying evaluations + accepted sampler states)
     evaluations: int  # objective evaluations the sampler made
     centre: dict[str, float] = field(default_factory=dict)  # mean over all members
+    tolerance_rule: str = "fixed"  # "fixed" (a number given) or "auto" (auto_tolerance)
+    # how "auto" chose it (auto_tolerance's detail: wrong labels of the best fit, the noise
+    # estimate, the extra misclassifications allowed, their cost); empty for "fixed"
+    tolerance_detail: dict[str, Any] = field(default_factory=dict)
+    # (n, 2) smallest and largest robustness of each fitting trace over all members (not only
+    # the ``members`` kept), where the sampler made them; not saved
+    robustness_range: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def width(self) -> dict[str, float]:
@@ -94,6 +126,13 @@ class VersionSpace:
         p = self.predictions(formula, traces).mean(axis=0)
         return np.minimum(p, 1.0 - p)
 
+    def suspects(self, formula: Any, traces: TraceSet, margin: float = 0.0) -> list[dict]:
+        """Labelled traces of ``traces`` that every kept member contradicts
+        (:func:`cospec.mining.suspects.suspect_labels`), most suspicious first."""
+        from cospec.mining.suspects import suspect_labels
+
+        return suspect_labels(formula, self, traces, margin=margin)
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "names": list(self.names),
@@ -107,6 +146,8 @@ class VersionSpace:
             "n_members": self.n_members,
             "evaluations": self.evaluations,
             "centre": dict(self.centre),
+            "tolerance_rule": self.tolerance_rule,
+            "tolerance_detail": dict(self.tolerance_detail),
         }
 
     @classmethod
@@ -125,7 +166,62 @@ class VersionSpace:
             n_members=int(d["n_members"]),
             evaluations=int(d["evaluations"]),
             centre={k: float(v) for k, v in centre.items()},
+            # a file written before "auto" existed: its tolerance was the number given
+            tolerance_rule=str(d.get("tolerance_rule", "fixed")),
+            tolerance_detail=dict(d.get("tolerance_detail") or {}),
         )
+
+
+def _class_costs(labels: np.ndarray) -> dict[int, float]:
+    """What one misclassified trace of each labelled class adds to the balanced rate."""
+    counts = {c: int(np.sum(labels == c)) for c in (SAFE, UNSAFE)}
+    present = [c for c, n in counts.items() if n > 0]
+    return {c: 1.0 / (len(present) * counts[c]) for c in present}
+
+
+def auto_tolerance(
+    rob_best: np.ndarray, labels: np.ndarray, chance: float = AUTO_CHANCE
+) -> tuple[float, dict[str, Any]]:
+    """The ``"auto"`` tolerance for a best fit with robustness ``rob_best`` (n,) on traces
+    labelled ``labels`` (n,), and how it was chosen.
+
+    The labels the best fit contradicts, ``e`` of ``n``, estimate how often the labeller is
+    wrong: ``q = (e + 1) / (n + 2)`` (never 0: a fit that contradicts no label may still have
+    bent round one wrong label near the boundary). Moving the boundary away from the truth
+    passes traces one by one; each has a wrong label with chance ``q``, so the count of wrong
+    minus right labels passed is a random walk that reaches ``k`` with chance ``(q / (1 -
+    q))**k``: that is how many more labels the truth may contradict than the best fit does.
+    ``k`` is the smallest number of misclassifications with that chance at most ``chance``, at
+    least 1 and at most ``e + 1``; the tolerance is ``k`` misclassified traces of the class
+    that costs most (a safe trace costs ``1 / (2 n_safe)``, an unsafe one ``1 / (2
+    n_unsafe)``). With ``e = 0`` it is one misclassified trace.
+    """
+    labels = np.asarray(labels)
+    rob_best = np.asarray(rob_best, dtype=np.float64)
+    costs = _class_costs(labels)
+    if not costs:
+        raise ValueError("the auto tolerance needs labelled traces; none are")
+    wrong_safe = int(np.sum((labels == SAFE) & (rob_best <= 0.0)))
+    wrong_unsafe = int(np.sum((labels == UNSAFE) & (rob_best > 0.0)))
+    e, n = wrong_safe + wrong_unsafe, int(sum(np.sum(labels == c) for c in costs))
+    q = (e + 1.0) / (n + 2.0)
+    if q >= 0.5:  # as many wrong labels as right: no count of them is unlikely
+        k = e + 1
+    else:
+        k = max(1, math.ceil(math.log(chance) / math.log(q / (1.0 - q)) - 1e-9))
+        k = min(k, e + 1)
+    cost = max(costs.values())
+    detail = {
+        "wrong_labels": e,
+        "wrong_safe": wrong_safe,
+        "wrong_unsafe": wrong_unsafe,
+        "labels": n,
+        "noise": q,
+        "extra_misses": int(k),
+        "miss_cost": cost,
+        "chance": float(chance),
+    }
+    return float(k * cost), detail
 
 
 def _directions(shape: tuple[int, int], blocks: list[list[int]] | None, rng) -> list[np.ndarray]:
@@ -141,15 +237,19 @@ def _directions(shape: tuple[int, int], blocks: list[list[int]] | None, rng) -> 
     return [d / np.linalg.norm(d, axis=1, keepdims=True) for d in out]
 
 
-def _walk(problem: Problem, seeds_u: np.ndarray, threshold: float, s, rng, blocks=None):
-    """Hit-and-run chains from ``seeds_u`` inside {rate <= threshold} (unit cube).
+def _walk(problem: Problem, seeds_u: np.ndarray, best: float, tol: float, s, rng, blocks=None):
+    """Hit-and-run chains from ``seeds_u`` inside {rate <= best + tol} (unit cube).
 
     ``blocks``: index groups (one hazard's coordinates); each step then also moves one random
     block per chain along a random direction inside it, as many times as there are blocks.
-    Returns the accepted states (seeds included), the evaluations made, and the proposals that
-    scored below the best rate of the seeds with their rates (a better region found on the way).
+    Returns the accepted states (seeds included), the evaluations made, the proposals that
+    scored below ``best`` with their rates (a better region found on the way), and the (n, 2)
+    smallest and largest robustness of each trace over the accepted states.
     """
     lo, span = problem.lo, problem.hi - problem.lo
+    threshold = best + tol + 1e-12
+    rob_seeds = problem.robustness(lo + seeds_u * span)  # not counted: logged evaluations
+    rob_lo, rob_hi = rob_seeds.min(axis=0), rob_seeds.max(axis=0)
     starts = seeds_u[rng.permutation(len(seeds_u))[: s.chains]]
     cur = starts[rng.integers(len(starts), size=s.chains)] if len(starts) < s.chains else starts
     cur = cur.copy()
@@ -174,10 +274,13 @@ def _walk(problem: Problem, seeds_u: np.ndarray, threshold: float, s, rng, block
             rate = np.atleast_1d(mcr_from_robustness(rob, problem.labels))
             ok = rate <= threshold
             evaluations += idx.size
-            lower = rate < threshold - float(s.tolerance) - 1e-12
+            lower = rate < threshold - tol - 1e-12
             if lower.any():
                 better_u.append(prop[lower])
                 better_r.append(rate[lower])
+            if ok.any():
+                rob_lo = np.minimum(rob_lo, rob[ok].min(axis=0))
+                rob_hi = np.maximum(rob_hi, rob[ok].max(axis=0))
             cur[idx[ok]] = prop[ok]
             pending[idx[ok]] = False
             bad = idx[~ok]
@@ -187,7 +290,7 @@ def _walk(problem: Problem, seeds_u: np.ndarray, threshold: float, s, rng, block
         samples.append(cur[~pending].copy())
     bu = np.vstack(better_u) if better_u else np.zeros((0, problem.k))
     br = np.concatenate(better_r) if better_r else np.zeros(0)
-    return np.vstack(samples), evaluations, bu, br
+    return np.vstack(samples), evaluations, bu, br, np.stack([rob_lo, rob_hi], axis=1)
 
 
 def _interchangeable(problem: Problem, x: np.ndarray, blocks: list[list[int]]) -> bool:
@@ -220,6 +323,14 @@ def _align_parts(members: np.ndarray, ref: np.ndarray, blocks: list[list[int]]) 
     return out
 
 
+def _tolerance(problem: Problem, x: np.ndarray, s: VersionSpaceSettings):
+    """The tolerance around the best point ``x`` (original units), its rule and its detail."""
+    if s.tolerance != "auto":
+        return float(s.tolerance), "fixed", {}
+    tol, detail = auto_tolerance(problem.robustness(x[None])[0], problem.labels)
+    return tol, "auto", detail
+
+
 def sample_version_space(
     problem: Problem,
     settings: VersionSpaceSettings | None = None,
@@ -229,8 +340,9 @@ def sample_version_space(
     """The version space around the best rate in ``problem``'s log (see the module text).
 
     When a chain meets a rate below the best one (the search missed a thin region), the walk
-    restarts from there with the lower best, up to ``settings.rounds`` times; the members kept
-    on the result are logged in ``problem`` (so the fit's selection may pick one).
+    restarts from there with the lower best, up to ``settings.rounds`` times (under
+    ``tolerance="auto"`` the tolerance is sized again to the new best); the members kept on the
+    result are logged in ``problem`` (so the fit's selection may pick one).
     """
     s = settings or VersionSpaceSettings()
     s.validate()
@@ -239,16 +351,18 @@ def sample_version_space(
     X, rates = problem.X, problem.rates
     ref = X[problem.best()]  # the search's incumbent, that parts are matched to
     best = float(rates.min())
-    seeds_u = np.unique(((X[rates <= best + s.tolerance + 1e-12] - lo) / span).round(12), axis=0)
+    tol, rule, detail = _tolerance(problem, ref, s)
+    seeds_u = np.unique(((X[rates <= best + tol + 1e-12] - lo) / span).round(12), axis=0)
     evaluations = 0
     for _ in range(s.rounds):
-        threshold = best + float(s.tolerance) + 1e-12
-        U, n_eval, bu, br = _walk(problem, seeds_u, threshold, s, rng, blocks)
+        U, n_eval, bu, br, rob_range = _walk(problem, seeds_u, best, tol, s, rng, blocks)
         evaluations += n_eval
         if br.size == 0:
             break
         best = float(br.min())
-        seeds_u = np.unique(bu[br <= best + s.tolerance + 1e-12].round(12), axis=0)
+        if rule == "auto":
+            tol, _, detail = _tolerance(problem, lo + bu[int(np.argmin(br))] * span, s)
+        seeds_u = np.unique(bu[br <= best + tol + 1e-12].round(12), axis=0)
     members = lo + U * span
     if blocks and _interchangeable(problem, ref, blocks):
         members = _align_parts(members, ref, blocks)
@@ -261,8 +375,11 @@ def sample_version_space(
         lo={n: float(v) for n, v in zip(names, members.min(axis=0))},
         hi={n: float(v) for n, v in zip(names, members.max(axis=0))},
         best_rate=best,
-        tolerance=float(s.tolerance),
+        tolerance=float(tol),
         n_members=len(members),
         evaluations=evaluations,
         centre={n: float(v) for n, v in zip(names, members.mean(axis=0))},
+        tolerance_rule=rule,
+        tolerance_detail=detail,
+        robustness_range=rob_range,
     )

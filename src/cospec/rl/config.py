@@ -371,11 +371,12 @@ def standard_config(case: Any = None) -> TD3Config:
 PRESETS = {"quick": quick_config, "standard": standard_config, "paper": paper_config}
 
 
-def preset(name: str, case: Any = None) -> TD3Config:
+def preset(name: str, case: Any = None, derive: bool = True) -> TD3Config:
     """The named preset (quick, standard or paper), with the case's own values for it.
 
     ``case``: a case name, a Case, or None (the generic preset). A case's values come from
-    ``Case.presets[name]["rl"]`` (see cospec.envs.cases).
+    ``Case.presets[name]["rl"]`` (see cospec.envs.cases); the fields it leaves out are derived
+    from it (:func:`derived_settings`) unless ``derive`` is False.
     """
     if name not in PRESETS:
         raise ConfigError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
@@ -384,7 +385,7 @@ def preset(name: str, case: Any = None) -> TD3Config:
     if case is None:
         return cfg
     overrides = case.preset_settings(name, "rl")
-    derived = derived_settings(case, name)
+    derived = derived_settings(case, name) if derive else []
     try:
         return cfg.replace(**{d.name: d.value for d in derived}, **overrides)
     except ConfigError as exc:
