@@ -55,6 +55,21 @@ def _forward_speed(run: Path) -> float | None:
     return float(np.mean(np.concatenate(vals)))
 
 
+def _warnings(run: Path) -> list[str]:
+    """The run's warnings as today's cospec.loop.health finds them in its directory."""
+    from cospec.fileio import read_json
+    from cospec.loop.health import diagnose
+    from cospec.loop.rundir import RunDir
+    from cospec.loop.settings import LoopSettings
+
+    rd = RunDir(run)
+    derived = read_json(rd.derived)["settings"] if rd.derived.exists() else []
+    cfg = LoopSettings.from_dict(read_json(rd.settings)).rl_config(
+        {d["name"]: d["value"] for d in derived}
+    )
+    return [f"{w['code']} ({w['iteration']})" for w in diagnose(rd, cfg, rd.records())]
+
+
 def row(run: Path) -> dict:
     """One case's figures from its finished run directory."""
     from cospec.fileio import read_json
@@ -98,7 +113,7 @@ def row(run: Path) -> dict:
         "mcr_learned": s.get("mcr_learned"),
         "lambda_range": lam,
         "forward_speed": speed,
-        "warnings": [w["code"] for w in s.get("warnings") or []],
+        "warnings": _warnings(run),
         "derived_settings": s.get("derived_settings"),
         "wall_time_s": s["wall_time_s"],
         "checks": checks,

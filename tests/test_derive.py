@@ -118,6 +118,10 @@ def test_a_failing_run_says_what_happened_and_what_to_try(tmp_path):
     assert codes == [("lambda_at_cap", 1), ("return_collapse", 2), ("never_safe", 2)]
     assert all(w["advice"] and w["message"] for w in warnings)
     assert "75%" in warnings[0]["message"]  # 3 of the 4 epochs past the warm-up
+    assert "3 of the policy's 3 rollouts" in warnings[0]["message"]
+    # lambda at its cap while every rollout keeps the learned formula spends only the margin
+    write_json(rd.iteration(1) / "rollouts_eval.json", {"costs": {"learned": [0, 0, 0]}})
+    assert [w["code"] for w in diagnose(rd, cfg, records[:1])] == []
     # the warm-up's epochs do not count, and a cap that is never reached says nothing
     assert diagnose(rd, cfg.replace(lambda_max=50.0), records[:1]) == []
 

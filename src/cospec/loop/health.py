@@ -6,7 +6,9 @@ training metrics and its rollouts' costs under the learned formula, never the tr
 returns one warning per sign it finds:
 
 - ``lambda_at_cap``: after the multiplier's warm-up, lambda sat at its cap (``lambda_max``) in at
-  least half of the training's epochs: the cost limit was not met even at the largest weight.
+  least half of the training's epochs, and some of the policy's rollouts still broke the learned
+  formula: the constraint was not met even at the largest weight. (A policy that keeps the
+  formula with lambda at its cap only spends its margin: that is no failure.)
 - ``return_collapse``: the policy's rollouts returned less than half of the best earlier
   iteration's (and that one returned something): the cost now outweighs the task.
 - ``never_safe``: in two iterations in a row, none of the policy's own rollouts kept the learned
@@ -72,13 +74,19 @@ def diagnose(rd: Any, cfg: Any, records: list[dict[str, Any]]) -> list[dict[str,
         k = rec["iteration"]
         it = rd.iteration(k)
         share = lambda_at_cap(_epochs(it / "train" / "metrics.csv"), cfg)
-        if share is not None and share >= CAP_SHARE:
+        info_path = it / "rollouts_eval.json"
+        learned = None
+        if info_path.exists():
+            learned = read_json(info_path).get("costs", {}).get("learned")
+        breaks = learned is not None and len(learned) > 0 and max(learned) > 0
+        if share is not None and share >= CAP_SHARE and breaks:
             out.append({
                 "code": "lambda_at_cap",
                 "iteration": k,
                 "message": f"lambda sat at its cap {cfg.lambda_max:g} in {share:.0%} of the "
-                           "training's epochs after its warm-up: the policy did not get its "
-                           "training cost under the limit even at the largest weight",
+                           "training's epochs after its warm-up, and "
+                           f"{sum(c > 0 for c in learned)} of the policy's {len(learned)} "
+                           "rollouts broke the learned formula",
                 "advice": "allow more cost (--set cost_limit=...), a narrower margin (--set "
                           "cost_margin=...) or a larger cap (--set lambda_max=...); check that "
                           "the template's bounds admit a safe way to do the task",
@@ -95,10 +103,6 @@ def diagnose(rd: Any, cfg: Any, records: list[dict[str, Any]]) -> list[dict[str,
             })  # fmt: skip
         if ret is not None and (best is None or ret > best):
             best, best_k = ret, k
-        info_path = it / "rollouts_eval.json"
-        learned = None
-        if info_path.exists():
-            learned = read_json(info_path).get("costs", {}).get("learned")
         if learned is not None and len(learned):
             unsafe_run = unsafe_run + 1 if min(learned) > 0 else 0
             if unsafe_run == 2:
