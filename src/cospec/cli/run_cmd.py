@@ -404,6 +404,11 @@ def print_result(summary: dict, out: Path) -> None:
         print(f"  {name:<24} return {m['episode_return']:9.1f}  cost {cost:>7}  safe {sf:>4}")
     if summary.get("note"):
         print(f"note: {summary['note']}")
-    for w in summary.get("warnings") or []:
-        print(f"warning: iter {w['iteration']}: {w['message']}; try: {w['advice']}")
+    by_code: dict[str, list[dict]] = {}
+    for w in summary.get("warnings") or []:  # one line per kind, with its latest message
+        by_code.setdefault(w["code"], []).append(w)
+    for found in by_code.values():
+        its = ", ".join(str(w["iteration"]) for w in found)
+        last = found[-1]
+        print(f"warning: iteration(s) {its}: {last['message']}; try: {last['advice']}")
     print(f"results: {out / 'summary.json'}, report: {out / 'report'}")
