@@ -120,7 +120,8 @@ class Run:
             return []
         from cospec.rl.config import derived_settings
 
-        return [d.to_dict() for d in derived_settings(self.case, self.settings.preset)]
+        s = self.settings
+        return [d.to_dict() for d in derived_settings(self.case, s.preset, s.first_steps)]
 
     @property
     def labeler(self):
@@ -540,10 +541,11 @@ class Run:
                 )
             return None
         width = fit.version_space["max_width"] if fit.version_space else float("inf")
-        if s.stop_rule == "spec" and n and safe and width <= s.stop_width and fit.suspects:
+        suspects = getattr(fit, "suspects", None)
+        if s.stop_rule == "spec" and n and safe and width <= s.stop_width and suspects:
             # labels that every member contradicts: the parameters are not pinned down
             self.log(
-                f"not stopping: {len(fit.suspects)} label(s) no member of the version space "
+                f"not stopping: {len(suspects)} label(s) no member of the version space "
                 "agrees with (suspect_labels in summary.json)"
             )
             return None

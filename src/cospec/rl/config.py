@@ -392,11 +392,18 @@ def preset(name: str, case: Any = None, derive: bool = True) -> TD3Config:
         raise ConfigError(f"case {case.name!r}: presets.{name}.rl: {exc}") from None
 
 
-def derived_settings(case: Any, name: str) -> list[Any]:
+def derived_settings(case: Any, name: str, first_steps: int | None = None) -> list[Any]:
     """The settings :func:`preset` derives for ``case`` under preset ``name``
-    (cospec.rl.derive; the case's own values for the preset are left out)."""
+    (cospec.rl.derive; the case's own values for the preset are left out). ``first_steps``:
+    env steps of the first training (default: the case's loop setting for the preset, else the
+    preset's training length)."""
     from cospec.rl.derive import derive
 
     case = _as_case(case)
-    first = case.preset_settings(name, "rl").get("total_steps") or PRESETS[name](case).total_steps
+    first = (
+        first_steps
+        or case.preset_settings(name, "loop").get("first_steps")
+        or case.preset_settings(name, "rl").get("total_steps")
+        or PRESETS[name](case).total_steps
+    )
     return derive(case, name, int(first))
