@@ -62,8 +62,8 @@ _HC_COST = {
     "cost_limit": 5.0,
     "pid_integral_clip": 5.0,
     "lambda_lr": 2e-2,
-    # the values its measured figures were trained with, where cospec.rl.derive now derives
-    # others (lambda in the reward's own units, one cost critic, no warm-up)
+    # the values its figures were measured with, where cospec.rl.derive would give others
+    # (lambda in the reward's own units, one cost critic, no warm-up)
     "pid_kp": 0.1,
     "pid_ki": 1e-4,
     "lambda_max": 50.0,

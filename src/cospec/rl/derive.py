@@ -83,7 +83,7 @@ def _short(v: Any) -> str:
 def derive(case: Any, preset: str, first_steps: int, probe: bool = True) -> list[Derived]:
     """The derived settings of ``case`` under ``preset`` (empty for the paper preset), leaving
     out the fields the case sets itself for that preset. ``first_steps``: env steps of the
-    preset's first training (the warm-up is a share of it). ``probe`` False skips the random
+    run's first training (the warm-up is a share of it). ``probe`` False skips the random
     rollout that decides observe_signals (then left as the preset has it)."""
     if preset not in DERIVED_PRESETS:
         return []
