@@ -131,7 +131,7 @@ def derive(case: Any, preset: str, first_steps: int, probe: bool = True) -> list
     ]
     if probe and "observe_signals" not in own:
         used = _template_signals(case)
-        r2 = _observability(case, used)
+        r2 = dict(_observability(case, used))
         low = {k: v for k, v in r2.items() if v < R2_OBSERVED}
         out.append(
             Derived(
@@ -154,11 +154,9 @@ def _template_signals(case: Any) -> tuple[str, ...]:
 
 
 @lru_cache(maxsize=16)
-def _probe(case: Any, signals: tuple[str, ...]) -> tuple[tuple[str, float], ...]:
+def _observability(case: Any, signals: tuple[str, ...]) -> dict[str, float]:
+    """The probe's R^2 per signal, once per case and process."""
     from cospec.envs.probe import observability
 
-    return tuple(observability(case, signals, steps=PROBE_STEPS).items())
-
-
-def _observability(case: Any, signals: tuple[str, ...]) -> dict[str, float]:
-    return {k: round(v, 4) for k, v in _probe(case, signals)}
+    r2 = observability(case, signals, steps=PROBE_STEPS)
+    return {k: round(v, 4) for k, v in r2.items()}
